@@ -1,0 +1,3 @@
+//! Sub-command implementations of the `softcap` binary, one file per command group.
+
+pub mod model;

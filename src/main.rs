@@ -1,0 +1,28 @@
+//! The `softcap` command line: argument parsing, progress and file plumbing only.
+//! Every algorithm lives in the library; each sub-command is a thin call into it.
+
+mod cli;
+
+use clap::{Parser, Subcommand};
+
+/// Markerless shape and motion capture with articulated soft objects.
+#[derive(Parser)]
+#[command(name = "softcap", version, about)]
+struct Args {
+    #[command(subcommand)]
+    command: Command,
+}
+
+#[derive(Subcommand)]
+enum Command {
+    /// Work with body model files: check, mesh, picture.
+    #[command(subcommand)]
+    Model(cli::model::ModelCommand),
+}
+
+fn main() -> anyhow::Result<()> {
+    let args = Args::parse();
+    match args.command {
+        Command::Model(cmd) => cli::model::run(cmd),
+    }
+}
