@@ -8,3 +8,5 @@
 //! Units: metres and radians everywhere inside the library; model files state limits
 //! and rest orientations in degrees. Camera conventions are OpenCV's (x right, y down,
 //! z forward; extrinsics map world → camera).
+
+pub mod io;

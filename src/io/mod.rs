@@ -1,0 +1,66 @@
+//! File formats: reading and writing what users bring and take away.
+//!
+//! Every writer is atomic: it writes a temporary file beside the target and renames it,
+//! so an interrupted run never leaves a half-written output.
+
+pub mod ply;
+
+use std::io::Write;
+use std::path::{Path, PathBuf};
+
+/// A failure reading or writing a file; always names the file.
+#[derive(Debug, thiserror::Error)]
+pub enum IoError {
+    /// The operating system refused an operation on the file.
+    #[error("{path}: {source}")]
+    Os {
+        path: PathBuf,
+        #[source]
+        source: std::io::Error,
+    },
+    /// The file was read but its content is not what the format requires.
+    #[error("{path}: {message}")]
+    Format { path: PathBuf, message: String },
+}
+
+impl IoError {
+    pub(crate) fn os(path: &Path, source: std::io::Error) -> Self {
+        IoError::Os {
+            path: path.to_path_buf(),
+            source,
+        }
+    }
+    pub(crate) fn format(path: &Path, message: impl Into<String>) -> Self {
+        IoError::Format {
+            path: path.to_path_buf(),
+            message: message.into(),
+        }
+    }
+}
+
+/// Writes `path` atomically: `write` fills a temporary sibling file, which is then
+/// renamed over `path`. Parent folders are created when missing.
+pub fn write_atomic(
+    path: &Path,
+    write: impl FnOnce(&mut dyn Write) -> std::io::Result<()>,
+) -> Result<(), IoError> {
+    if let Some(dir) = path.parent().filter(|d| !d.as_os_str().is_empty()) {
+        std::fs::create_dir_all(dir).map_err(|e| IoError::os(dir, e))?;
+    }
+    let mut tmp = path.as_os_str().to_owned();
+    tmp.push(format!(".{}.tmp", std::process::id()));
+    let tmp = PathBuf::from(tmp);
+    let result = (|| {
+        let file = std::fs::File::create(&tmp)?;
+        let mut out = std::io::BufWriter::new(file);
+        write(&mut out)?;
+        out.flush()?;
+        out.into_inner().map_err(|e| e.into_error())?.sync_all()?;
+        std::fs::rename(&tmp, path)
+    })();
+    if let Err(e) = result {
+        let _ = std::fs::remove_file(&tmp);
+        return Err(IoError::os(path, e));
+    }
+    Ok(())
+}

@@ -1,0 +1,200 @@
+//! PLY point clouds and triangle meshes (world frame, metres).
+//!
+//! Reading accepts every PLY flavour (ASCII, binary little/big endian, any scalar type)
+//! through `ply-rs-bw`; writing emits binary little-endian PLY directly, which is a
+//! dozen lines and avoids building a property map per vertex.
+
+use std::path::Path;
+
+use nalgebra::Point3;
+use ply_rs_bw::parser::Parser;
+use ply_rs_bw::ply::{DefaultElement, Property};
+
+use super::{IoError, write_atomic};
+
+/// A triangle mesh: vertex positions (metres) and counter-clockwise triangles
+/// (outward normals by the right-hand rule).
+#[derive(Debug, Clone, Default)]
+pub struct TriMesh {
+    pub vertices: Vec<Point3<f64>>,
+    pub triangles: Vec<[u32; 3]>,
+    /// Optional per-vertex label (for body meshes: the segment index).
+    pub labels: Option<Vec<u32>>,
+}
+
+fn scalar(p: &Property) -> Option<f64> {
+    Some(match *p {
+        Property::Char(v) => v.into(),
+        Property::UChar(v) => v.into(),
+        Property::Short(v) => v.into(),
+        Property::UShort(v) => v.into(),
+        Property::Int(v) => v.into(),
+        Property::UInt(v) => v.into(),
+        Property::Float(v) => v.into(),
+        Property::Double(v) => v,
+        _ => return None,
+    })
+}
+
+fn read_elements(path: &Path) -> Result<ply_rs_bw::ply::Ply<DefaultElement>, IoError> {
+    let file = std::fs::File::open(path).map_err(|e| IoError::os(path, e))?;
+    let mut reader = std::io::BufReader::new(file);
+    Parser::<DefaultElement>::new()
+        .read_ply(&mut reader)
+        .map_err(|e| IoError::format(path, format!("not a readable PLY file: {e}")))
+}
+
+fn vertices_of(
+    path: &Path,
+    ply: &ply_rs_bw::ply::Ply<DefaultElement>,
+) -> Result<Vec<Point3<f64>>, IoError> {
+    let Some(elements) = ply.payload.get("vertex") else {
+        return Err(IoError::format(path, "no `vertex` element"));
+    };
+    let mut out = Vec::with_capacity(elements.len());
+    for (i, e) in elements.iter().enumerate() {
+        let mut xyz = [0.0; 3];
+        for (k, name) in ["x", "y", "z"].iter().enumerate() {
+            xyz[k] = e.get(*name).and_then(scalar).ok_or_else(|| {
+                IoError::format(path, format!("vertex {i} has no numeric `{name}`"))
+            })?;
+        }
+        out.push(Point3::new(xyz[0], xyz[1], xyz[2]));
+    }
+    Ok(out)
+}
+
+/// Reads the vertices of a PLY file as a point cloud. Non-finite points are kept; the
+/// caller decides (observations reject them with a count).
+pub fn read_points(path: &Path) -> Result<Vec<Point3<f64>>, IoError> {
+    let ply = read_elements(path)?;
+    vertices_of(path, &ply)
+}
+
+/// Reads a PLY triangle mesh (polygons are fanned into triangles).
+pub fn read_mesh(path: &Path) -> Result<TriMesh, IoError> {
+    let ply = read_elements(path)?;
+    let vertices = vertices_of(path, &ply)?;
+    let mut triangles = Vec::new();
+    if let Some(faces) = ply.payload.get("face") {
+        for (i, f) in faces.iter().enumerate() {
+            let list = f
+                .get("vertex_indices")
+                .or_else(|| f.get("vertex_index"))
+                .and_then(|p| p.to_u32_list())
+                .ok_or_else(|| {
+                    IoError::format(path, format!("face {i} has no vertex index list"))
+                })?;
+            if let Some(&bad) = list.iter().find(|&&v| v as usize >= vertices.len()) {
+                return Err(IoError::format(
+                    path,
+                    format!(
+                        "face {i} refers to vertex {bad}, but there are {}",
+                        vertices.len()
+                    ),
+                ));
+            }
+            for k in 1..list.len().saturating_sub(1) {
+                triangles.push([list[0], list[k], list[k + 1]]);
+            }
+        }
+    }
+    Ok(TriMesh {
+        vertices,
+        triangles,
+        labels: None,
+    })
+}
+
+/// Writes a point cloud as binary PLY (double coordinates).
+pub fn write_points(path: &Path, points: &[Point3<f64>]) -> Result<(), IoError> {
+    write_atomic(path, |out| {
+        write!(
+            out,
+            "ply\nformat binary_little_endian 1.0\ncomment softcap point cloud, metres\n\
+             element vertex {}\nproperty double x\nproperty double y\nproperty double z\nend_header\n",
+            points.len()
+        )?;
+        for p in points {
+            for c in p.coords.iter() {
+                out.write_all(&c.to_le_bytes())?;
+            }
+        }
+        Ok(())
+    })
+}
+
+/// Writes a triangle mesh as binary PLY; labels, when present, become a `uint segment`
+/// vertex property.
+pub fn write_mesh(path: &Path, mesh: &TriMesh) -> Result<(), IoError> {
+    write_atomic(path, |out| {
+        write!(
+            out,
+            "ply\nformat binary_little_endian 1.0\ncomment softcap mesh, metres\n\
+             element vertex {}\nproperty float x\nproperty float y\nproperty float z\n",
+            mesh.vertices.len()
+        )?;
+        if mesh.labels.is_some() {
+            writeln!(out, "property uint segment")?;
+        }
+        write!(
+            out,
+            "element face {}\nproperty list uchar uint vertex_indices\nend_header\n",
+            mesh.triangles.len()
+        )?;
+        for (i, p) in mesh.vertices.iter().enumerate() {
+            for c in p.coords.iter() {
+                out.write_all(&(*c as f32).to_le_bytes())?;
+            }
+            if let Some(labels) = &mesh.labels {
+                out.write_all(&labels.get(i).copied().unwrap_or(0).to_le_bytes())?;
+            }
+        }
+        for t in &mesh.triangles {
+            out.write_all(&[3u8])?;
+            for v in t {
+                out.write_all(&v.to_le_bytes())?;
+            }
+        }
+        Ok(())
+    })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn mesh_round_trip_keeps_vertices_and_faces() {
+        let dir = std::env::temp_dir().join(format!("softcap-ply-{}", std::process::id()));
+        let path = dir.join("tet.ply");
+        let mesh = TriMesh {
+            vertices: vec![
+                Point3::new(0.0, 0.0, 0.0),
+                Point3::new(1.0, 0.0, 0.0),
+                Point3::new(0.0, 1.0, 0.0),
+                Point3::new(0.0, 0.0, 1.0),
+            ],
+            triangles: vec![[0, 2, 1], [0, 1, 3], [1, 2, 3], [0, 3, 2]],
+            labels: Some(vec![0, 1, 2, 3]),
+        };
+        write_mesh(&path, &mesh).unwrap();
+        let back = read_mesh(&path).unwrap();
+        assert_eq!(back.triangles, mesh.triangles);
+        assert_eq!(back.vertices, mesh.vertices);
+        write_points(&path, &mesh.vertices).unwrap();
+        assert_eq!(read_points(&path).unwrap(), mesh.vertices);
+        std::fs::remove_dir_all(dir).unwrap();
+    }
+
+    #[test]
+    fn garbage_is_an_error_naming_the_file() {
+        let dir = std::env::temp_dir().join(format!("softcap-ply-bad-{}", std::process::id()));
+        std::fs::create_dir_all(&dir).unwrap();
+        let path = dir.join("bad.ply");
+        std::fs::write(&path, b"not a ply at all").unwrap();
+        let err = read_points(&path).unwrap_err().to_string();
+        assert!(err.contains("bad.ply"), "{err}");
+        std::fs::remove_dir_all(dir).unwrap();
+    }
+}
