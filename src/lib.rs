@@ -9,4 +9,11 @@
 //! and rest orientations in degrees. Camera conventions are OpenCV's (x right, y down,
 //! z forward; extrinsics map world → camera).
 
+pub mod check;
+pub mod field;
 pub mod io;
+pub mod model;
+pub mod pose;
+pub mod primitive;
+pub mod skeleton;
+pub mod synthetic;

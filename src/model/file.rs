@@ -1,0 +1,471 @@
+//! Model files (TOML): parsing and validation.
+//!
+//! ```toml
+//! name = "human"
+//! description = "…"
+//!
+//! [[joint]]
+//! name = "pelvis"                 # unique; the root has no parent
+//! offset = [0.0, 0.97, 0.0]       # m, in the parent's frame (root: rest world position)
+//! rotation = [0.0, 0.0, 0.0]      # rest orientation, degrees about parent x, then y, then z
+//! dofs = "yxz"                    # 0–3 distinct axes, applied in order (BVH channel order)
+//! limits = [[-180, 180], …]       # degrees, one [lower, upper] per DOF; omit for unbounded
+//! shape = "pelvis"                # shape group; equal groups share length/width (left/right ties)
+//! primitives = [                  # metaballs in this joint's segment frame (bone along y)
+//!   { centre = [0.0, 0.05, 0.0], radii = [0.12, 0.08, 0.09], rotation = [0.0, 0.0, 0.0] },
+//! ]
+//!
+//! [presets]
+//! upper_body = ["pelvis.tx", "pelvis.ty", …]   # parameter names a preset frees
+//! ```
+//!
+//! Every problem is reported with the file, the line where it can be located, and the
+//! name of the joint or parameter concerned.
+
+use std::collections::{BTreeMap, HashMap};
+use std::path::{Path, PathBuf};
+
+use nalgebra::Vector3;
+use serde::Deserialize;
+use toml::Spanned;
+
+use super::{Model, Segment};
+use crate::pose::ParamLayout;
+use crate::primitive::Metaball;
+use crate::skeleton::{Axis, Dof, Joint, Skeleton, rest_rotation_from_degrees};
+
+/// A model file that could not be loaded: the file, the line (when known) and what is
+/// wrong.
+#[derive(Debug, thiserror::Error)]
+#[error("{}{}: {kind}", path.display(), line.map(|l| format!(":{l}")).unwrap_or_default())]
+pub struct ModelError {
+    pub path: PathBuf,
+    pub line: Option<usize>,
+    pub kind: ModelErrorKind,
+}
+
+/// What is wrong with a model file.
+#[derive(Debug, thiserror::Error)]
+pub enum ModelErrorKind {
+    #[error("cannot read the file: {0}")]
+    Read(#[source] std::io::Error),
+    #[error("not a valid model file: {0}")]
+    Syntax(String),
+    #[error("the model has no joints")]
+    NoJoints,
+    #[error("duplicate joint name `{name}`")]
+    DuplicateName { name: String },
+    #[error("joint `{joint}` names unknown parent `{parent}`")]
+    UnknownParent { joint: String, parent: String },
+    #[error("joint `{joint}` is its own parent")]
+    SelfParent { joint: String },
+    #[error("more than one root joint (joints without parent): {roots:?}")]
+    MultipleRoots { roots: Vec<String> },
+    #[error("no root joint: every joint has a parent")]
+    NoRoot,
+    #[error("the parent links of joints {joints:?} form a cycle")]
+    Cycle { joints: Vec<String> },
+    #[error(
+        "joint `{joint}`: bad DOF axis sequence `{dofs}` (use up to three distinct letters of x, y, z)"
+    )]
+    BadAxis { joint: String, dofs: String },
+    #[error("joint `{joint}`: {given} limit pairs for {expected} DOFs")]
+    LimitCount {
+        joint: String,
+        expected: usize,
+        given: usize,
+    },
+    #[error("DOF `{dof}`: lower limit {lower}° is above upper limit {upper}°")]
+    InvertedLimits { dof: String, lower: f64, upper: f64 },
+    #[error("joint `{joint}`, primitive {index}: semi-axis {value} m is not positive")]
+    BadRadius {
+        joint: String,
+        index: usize,
+        value: f64,
+    },
+    #[error("{what} is not a finite number")]
+    NotFinite { what: String },
+    #[error("preset `{preset}` names unknown parameter `{param}`")]
+    UnknownPresetParam { preset: String, param: String },
+}
+
+#[derive(Deserialize)]
+#[serde(deny_unknown_fields)]
+struct FileModel {
+    name: String,
+    #[serde(default)]
+    description: String,
+    #[serde(default, rename = "joint")]
+    joints: Vec<FileJoint>,
+    #[serde(default)]
+    presets: BTreeMap<String, Vec<Spanned<String>>>,
+}
+
+#[derive(Deserialize)]
+#[serde(deny_unknown_fields)]
+struct FileJoint {
+    name: Spanned<String>,
+    parent: Option<Spanned<String>>,
+    offset: Spanned<[f64; 3]>,
+    rotation: Option<Spanned<[f64; 3]>>,
+    dofs: Option<Spanned<String>>,
+    limits: Option<Spanned<Vec<[f64; 2]>>>,
+    shape: Option<String>,
+    #[serde(default)]
+    primitives: Vec<Spanned<FilePrimitive>>,
+}
+
+#[derive(Deserialize)]
+#[serde(deny_unknown_fields)]
+struct FilePrimitive {
+    centre: [f64; 3],
+    radii: [f64; 3],
+    #[serde(default)]
+    rotation: [f64; 3],
+}
+
+struct Ctx<'a> {
+    path: &'a Path,
+    text: &'a str,
+}
+
+impl Ctx<'_> {
+    fn line(&self, offset: usize) -> usize {
+        self.text[..offset.min(self.text.len())]
+            .matches('\n')
+            .count()
+            + 1
+    }
+    fn err<T>(
+        &self,
+        span: Option<std::ops::Range<usize>>,
+        kind: ModelErrorKind,
+    ) -> Result<T, ModelError> {
+        Err(ModelError {
+            path: self.path.to_path_buf(),
+            line: span.map(|s| self.line(s.start)),
+            kind,
+        })
+    }
+    fn finite(
+        &self,
+        span: std::ops::Range<usize>,
+        what: impl Fn() -> String,
+        values: &[f64],
+    ) -> Result<(), ModelError> {
+        if values.iter().all(|v| v.is_finite()) {
+            Ok(())
+        } else {
+            self.err(Some(span), ModelErrorKind::NotFinite { what: what() })
+        }
+    }
+}
+
+impl Model {
+    /// Loads and validates a model file.
+    pub fn from_toml_file(path: &Path) -> Result<Model, ModelError> {
+        let text = std::fs::read_to_string(path).map_err(|e| ModelError {
+            path: path.to_path_buf(),
+            line: None,
+            kind: ModelErrorKind::Read(e),
+        })?;
+        Model::from_toml_str(&text, path)
+    }
+
+    /// Parses and validates model text; `path` names it in errors.
+    pub fn from_toml_str(text: &str, path: impl AsRef<Path>) -> Result<Model, ModelError> {
+        let ctx = Ctx {
+            path: path.as_ref(),
+            text,
+        };
+        let file: FileModel = match toml::from_str(text) {
+            Ok(f) => f,
+            Err(e) => {
+                let message = e.message().to_string();
+                return ctx.err(e.span(), ModelErrorKind::Syntax(message));
+            }
+        };
+        build(&ctx, file)
+    }
+}
+
+fn build(ctx: &Ctx, file: FileModel) -> Result<Model, ModelError> {
+    if file.joints.is_empty() {
+        return ctx.err(None, ModelErrorKind::NoJoints);
+    }
+    // Names and parent links.
+    let mut by_name: HashMap<&str, usize> = HashMap::new();
+    for (i, j) in file.joints.iter().enumerate() {
+        if by_name.insert(j.name.get_ref().as_str(), i).is_some() {
+            return ctx.err(
+                Some(j.name.span()),
+                ModelErrorKind::DuplicateName {
+                    name: j.name.get_ref().clone(),
+                },
+            );
+        }
+    }
+    let mut parent_of: Vec<Option<usize>> = Vec::with_capacity(file.joints.len());
+    for j in &file.joints {
+        parent_of.push(match &j.parent {
+            None => None,
+            Some(p) => {
+                let Some(&pi) = by_name.get(p.get_ref().as_str()) else {
+                    return ctx.err(
+                        Some(p.span()),
+                        ModelErrorKind::UnknownParent {
+                            joint: j.name.get_ref().clone(),
+                            parent: p.get_ref().clone(),
+                        },
+                    );
+                };
+                if p.get_ref() == j.name.get_ref() {
+                    return ctx.err(
+                        Some(p.span()),
+                        ModelErrorKind::SelfParent {
+                            joint: j.name.get_ref().clone(),
+                        },
+                    );
+                }
+                Some(pi)
+            }
+        });
+    }
+    let roots: Vec<usize> = (0..file.joints.len())
+        .filter(|&i| parent_of[i].is_none())
+        .collect();
+    match roots.len() {
+        0 => return ctx.err(None, ModelErrorKind::NoRoot),
+        1 => {}
+        _ => {
+            let second = &file.joints[roots[1]].name;
+            return ctx.err(
+                Some(second.span()),
+                ModelErrorKind::MultipleRoots {
+                    roots: roots
+                        .iter()
+                        .map(|&r| file.joints[r].name.get_ref().clone())
+                        .collect(),
+                },
+            );
+        }
+    }
+    // Topological order: breadth-first from the root, children in file order.
+    let mut order = vec![roots[0]];
+    let mut head = 0;
+    while head < order.len() {
+        let p = order[head];
+        head += 1;
+        order.extend((0..file.joints.len()).filter(|&c| parent_of[c] == Some(p)));
+    }
+    if order.len() < file.joints.len() {
+        let mut in_order = vec![false; file.joints.len()];
+        for &i in &order {
+            in_order[i] = true;
+        }
+        let stuck: Vec<usize> = (0..file.joints.len()).filter(|&i| !in_order[i]).collect();
+        return ctx.err(
+            Some(file.joints[stuck[0]].name.span()),
+            ModelErrorKind::Cycle {
+                joints: stuck
+                    .iter()
+                    .map(|&i| file.joints[i].name.get_ref().clone())
+                    .collect(),
+            },
+        );
+    }
+    let mut new_index = vec![0; file.joints.len()];
+    for (new, &old) in order.iter().enumerate() {
+        new_index[old] = new;
+    }
+
+    // Joints, DOFs, shape groups, primitives.
+    let mut joints = Vec::with_capacity(order.len());
+    let mut segments = Vec::with_capacity(order.len());
+    let mut primitives = Vec::new();
+    let mut shape_groups: Vec<String> = Vec::new();
+    let mut layout_dofs = Vec::new();
+    for &old in &order {
+        let fj = &file.joints[old];
+        let name = fj.name.get_ref().clone();
+        ctx.finite(
+            fj.offset.span(),
+            || format!("offset of joint `{name}`"),
+            fj.offset.get_ref(),
+        )?;
+        let rotation = match &fj.rotation {
+            Some(r) => {
+                ctx.finite(
+                    r.span(),
+                    || format!("rotation of joint `{name}`"),
+                    r.get_ref(),
+                )?;
+                rest_rotation_from_degrees(*r.get_ref())
+            }
+            None => rest_rotation_from_degrees([0.0; 3]),
+        };
+        let (dof_text, dof_span) = match &fj.dofs {
+            Some(d) => (d.get_ref().as_str(), Some(d.span())),
+            None => ("", None),
+        };
+        let axes: Option<Vec<Axis>> = dof_text.chars().map(Axis::from_char).collect();
+        let axes = match axes {
+            Some(a) if a.len() <= 3 && (0..a.len()).all(|i| !a[..i].contains(&a[i])) => a,
+            _ => {
+                return ctx.err(
+                    dof_span,
+                    ModelErrorKind::BadAxis {
+                        joint: name,
+                        dofs: dof_text.to_string(),
+                    },
+                );
+            }
+        };
+        let limits: Vec<[f64; 2]> = match &fj.limits {
+            Some(l) => {
+                if l.get_ref().len() != axes.len() {
+                    return ctx.err(
+                        Some(l.span()),
+                        ModelErrorKind::LimitCount {
+                            joint: name,
+                            expected: axes.len(),
+                            given: l.get_ref().len(),
+                        },
+                    );
+                }
+                for (k, pair) in l.get_ref().iter().enumerate() {
+                    let dof = format!("{name}.{}", axes[k].letter());
+                    if pair.iter().any(|v| v.is_nan()) {
+                        return ctx.err(
+                            Some(l.span()),
+                            ModelErrorKind::NotFinite {
+                                what: format!("limit of DOF `{dof}`"),
+                            },
+                        );
+                    }
+                    if pair[0] > pair[1] {
+                        return ctx.err(
+                            Some(l.span()),
+                            ModelErrorKind::InvertedLimits {
+                                dof,
+                                lower: pair[0],
+                                upper: pair[1],
+                            },
+                        );
+                    }
+                }
+                l.get_ref().clone()
+            }
+            None => vec![[f64::NEG_INFINITY, f64::INFINITY]; axes.len()],
+        };
+        let first_angle = layout_dofs.len();
+        let dofs: Vec<Dof> = axes
+            .iter()
+            .zip(&limits)
+            .map(|(&axis, &[lo, hi])| Dof {
+                name: format!("{name}.{}", axis.letter()),
+                axis,
+                lower: lo.to_radians(),
+                upper: hi.to_radians(),
+            })
+            .collect();
+        layout_dofs.extend(dofs.iter().map(|d| (d.name.clone(), d.lower, d.upper)));
+
+        let group = fj.shape.clone().unwrap_or_else(|| name.clone());
+        let shape_group = match shape_groups.iter().position(|g| *g == group) {
+            Some(g) => g,
+            None => {
+                shape_groups.push(group);
+                shape_groups.len() - 1
+            }
+        };
+
+        let start = primitives.len();
+        let mut bound_min = Vector3::repeat(f64::INFINITY);
+        let mut bound_max = Vector3::repeat(f64::NEG_INFINITY);
+        for (index, p) in fj.primitives.iter().enumerate() {
+            let fp = p.get_ref();
+            let all: Vec<f64> = fp
+                .centre
+                .iter()
+                .chain(&fp.radii)
+                .chain(&fp.rotation)
+                .copied()
+                .collect();
+            ctx.finite(
+                p.span(),
+                || format!("joint `{name}`, primitive {index}"),
+                &all,
+            )?;
+            if let Some(&value) = fp.radii.iter().find(|&&r| r <= 0.0) {
+                return ctx.err(
+                    Some(p.span()),
+                    ModelErrorKind::BadRadius {
+                        joint: name,
+                        index,
+                        value,
+                    },
+                );
+            }
+            let m = Metaball::new(
+                Vector3::from(fp.centre),
+                Vector3::from(fp.radii),
+                rest_rotation_from_degrees(fp.rotation),
+            );
+            let half = m.cutoff_half_extents();
+            bound_min = bound_min.inf(&(m.centre - half));
+            bound_max = bound_max.sup(&(m.centre + half));
+            primitives.push(m);
+        }
+        segments.push(Segment {
+            name: name.clone(),
+            shape_group,
+            primitives: start..primitives.len(),
+            bound_min,
+            bound_max,
+        });
+        joints.push(Joint {
+            name,
+            parent: parent_of[old].map(|p| new_index[p]),
+            offset: Vector3::from(*fj.offset.get_ref()),
+            rest_rotation: rotation,
+            dofs,
+            first_angle,
+        });
+    }
+
+    let root_name = joints[0].name.clone();
+    let layout = ParamLayout::new(&root_name, &layout_dofs, &shape_groups);
+    let mut presets = BTreeMap::new();
+    for (preset, params) in &file.presets {
+        let mut indices = Vec::with_capacity(params.len());
+        for p in params {
+            match layout.index_of(p.get_ref()) {
+                Some(i) => indices.push(i),
+                None => {
+                    return ctx.err(
+                        Some(p.span()),
+                        ModelErrorKind::UnknownPresetParam {
+                            preset: preset.clone(),
+                            param: p.get_ref().clone(),
+                        },
+                    );
+                }
+            }
+        }
+        indices.sort_unstable();
+        indices.dedup();
+        presets.insert(preset.clone(), indices);
+    }
+
+    Ok(Model {
+        name: file.name,
+        description: file.description,
+        skeleton: Skeleton::new(joints),
+        segments,
+        primitives,
+        shape_groups,
+        presets,
+        layout,
+    })
+}

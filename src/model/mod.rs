@@ -1,0 +1,126 @@
+//! The articulated soft object: a skeleton, the metaballs each segment carries, the
+//! shape coefficients that scale segments, and named presets of free parameters
+//! (DESIGN.md §1).
+//!
+//! A model is immutable data loaded from a file ([`Model::from_toml_file`]); a pose and a
+//! shape are flat vectors with the named layout of [`crate::pose::ParamLayout`], passed
+//! into evaluation ([`crate::field::PosedModel`]).
+
+mod file;
+
+use std::collections::BTreeMap;
+use std::ops::Range;
+
+use nalgebra::Vector3;
+
+pub use file::{ModelError, ModelErrorKind};
+
+use crate::pose::{ParamLayout, Pose, Shape};
+use crate::primitive::Metaball;
+use crate::skeleton::Skeleton;
+
+/// A body segment: the rigid frame of one joint (same index) and the metaballs on it.
+/// Only metaballs of one segment blend with each other (paper Eq. 2).
+#[derive(Debug, Clone)]
+pub struct Segment {
+    pub name: String,
+    /// Index of the shape group whose length and width coefficients scale this segment;
+    /// left and right limbs share a group.
+    pub shape_group: usize,
+    /// The segment's metaballs, as a range of [`Model::primitives`].
+    pub primitives: Range<usize>,
+    /// Axis-aligned box, in the segment's unscaled frame (`z = D⁻¹ y`), holding every
+    /// metaball's cutoff ellipsoid; empty segments have `min > max`.
+    pub bound_min: Vector3<f64>,
+    pub bound_max: Vector3<f64>,
+}
+
+/// An articulated soft object model. Units: metres and radians.
+#[derive(Debug, Clone)]
+pub struct Model {
+    pub name: String,
+    pub description: String,
+    skeleton: Skeleton,
+    segments: Vec<Segment>,
+    primitives: Vec<Metaball>,
+    shape_groups: Vec<String>,
+    presets: BTreeMap<String, Vec<usize>>,
+    layout: ParamLayout,
+}
+
+/// The human model shipped with softcap (`models/human.toml`).
+pub const HUMAN_TOML: &str = include_str!("../../models/human.toml");
+/// The quadruped model shipped with softcap (`models/quadruped.toml`).
+pub const QUADRUPED_TOML: &str = include_str!("../../models/quadruped.toml");
+
+impl Model {
+    /// The built-in human body model.
+    pub fn human() -> Model {
+        Model::from_toml_str(HUMAN_TOML, "models/human.toml")
+            .unwrap_or_else(|e| unreachable!("the shipped human model is valid: {e}"))
+    }
+
+    /// The built-in quadruped model.
+    pub fn quadruped() -> Model {
+        Model::from_toml_str(QUADRUPED_TOML, "models/quadruped.toml")
+            .unwrap_or_else(|e| unreachable!("the shipped quadruped model is valid: {e}"))
+    }
+
+    pub fn skeleton(&self) -> &Skeleton {
+        &self.skeleton
+    }
+
+    /// One segment per joint, same index.
+    pub fn segments(&self) -> &[Segment] {
+        &self.segments
+    }
+
+    pub fn primitives(&self) -> &[Metaball] {
+        &self.primitives
+    }
+
+    /// Shape group names; group `g` owns shape coefficients `2g` (length) and `2g + 1`
+    /// (width).
+    pub fn shape_groups(&self) -> &[String] {
+        &self.shape_groups
+    }
+
+    /// The parameter layout of one frame's state (root translation, angles, shape).
+    pub fn layout(&self) -> &ParamLayout {
+        &self.layout
+    }
+
+    /// Names of the presets defined by the model file.
+    pub fn preset_names(&self) -> impl Iterator<Item = &str> {
+        self.presets.keys().map(String::as_str)
+    }
+
+    /// The parameter indices (in [`Model::layout`]) a preset frees, sorted.
+    pub fn preset(&self, name: &str) -> Option<&[usize]> {
+        self.presets.get(name).map(Vec::as_slice)
+    }
+
+    /// The rest pose: the root at its rest position, every angle zero (clamped into its
+    /// limits).
+    pub fn rest_pose(&self) -> Pose {
+        let mut pose = Pose {
+            translation: self.skeleton.joints()[0].offset,
+            angles: vec![0.0; self.skeleton.n_angles()],
+        };
+        pose.clamp_to_limits(&self.layout);
+        pose
+    }
+
+    /// The neutral shape: every coefficient 1.
+    pub fn neutral_shape(&self) -> Shape {
+        Shape::neutral(&self.layout)
+    }
+
+    /// Segment index by name.
+    pub fn segment_index(&self, name: &str) -> Option<usize> {
+        self.segments.iter().position(|s| s.name == name)
+    }
+}
+
+#[cfg(test)]
+mod tests;

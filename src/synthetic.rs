@@ -1,0 +1,139 @@
+//! Synthetic data from a model: random poses within the joint limits and points sampled
+//! on the skin. Used by the scenario tests, the benchmarks and `softcap demo`, so that
+//! every claim about recovery can be checked against a known truth.
+//!
+//! RNGs are passed in and seeded by the caller.
+
+use nalgebra::{Point3, Vector3};
+use rand::Rng;
+use rand_distr::{Distribution, StandardNormal};
+
+use crate::field::PosedModel;
+use crate::model::Model;
+use crate::pose::Pose;
+use crate::primitive::LEVEL;
+
+/// A random pose: every angle uniform in its limits intersected with `±max_angle`
+/// (radians; the root's unbounded rotations too), the root moved up to `max_shift` m from
+/// its rest position.
+pub fn random_pose(model: &Model, rng: &mut impl Rng, max_angle: f64, max_shift: f64) -> Pose {
+    let layout = model.layout();
+    let mut pose = model.rest_pose();
+    for (k, a) in pose.angles.iter_mut().enumerate() {
+        let i = layout.angle(k);
+        let lo = layout.lower()[i].max(-max_angle);
+        let hi = layout.upper()[i].min(max_angle);
+        *a = if hi > lo {
+            rng.random_range(lo..=hi)
+        } else {
+            lo
+        };
+    }
+    for t in pose.translation.iter_mut() {
+        *t += rng.random_range(-max_shift..=max_shift);
+    }
+    pose
+}
+
+/// A random pose with every bounded angle within `margin` radians of one of its limits.
+pub fn pose_near_limits(model: &Model, rng: &mut impl Rng, margin: f64) -> Pose {
+    let layout = model.layout();
+    let mut pose = model.rest_pose();
+    for (k, a) in pose.angles.iter_mut().enumerate() {
+        let i = layout.angle(k);
+        let (lo, hi) = (layout.lower()[i], layout.upper()[i]);
+        if !(lo.is_finite() && hi.is_finite()) {
+            *a = rng.random_range(-0.5..0.5);
+            continue;
+        }
+        let m = margin.min(0.5 * (hi - lo));
+        *a = if rng.random_bool(0.5) {
+            rng.random_range(lo..=lo + m)
+        } else {
+            rng.random_range(hi - m..=hi)
+        };
+    }
+    pose
+}
+
+/// A unit vector uniform on the sphere.
+pub fn random_direction(rng: &mut impl Rng) -> Vector3<f64> {
+    loop {
+        let v = Vector3::from_fn(|_, _| StandardNormal.sample(rng));
+        let n: f64 = v.norm();
+        if n > 1e-9 {
+            return v / n;
+        }
+    }
+}
+
+/// `n` points on the skin `max_s F_s = L` of a posed model, to 1e-9 m: rays from random
+/// metaball centres (chosen in proportion to their surface area) in random directions,
+/// each stopped where it first leaves the body. Returns the points and the segment each
+/// lies on.
+pub fn sample_surface(
+    posed: &PosedModel,
+    n: usize,
+    rng: &mut impl Rng,
+) -> Vec<(Point3<f64>, usize)> {
+    let model = posed.model();
+    let mut owners = Vec::new();
+    let mut weights = Vec::new();
+    for (s, seg) in model.segments().iter().enumerate() {
+        let scale = posed.segment_scale(s);
+        for m in &model.primitives()[seg.primitives.clone()] {
+            let r = m.radii.component_mul(&scale);
+            owners.push((s, m));
+            weights.push(r.x * r.y + r.y * r.z + r.x * r.z);
+        }
+    }
+    let total: f64 = weights.iter().sum();
+    let mut out = Vec::with_capacity(n);
+    let mut attempts = 0;
+    while out.len() < n && attempts < 50 * n.max(1) {
+        attempts += 1;
+        let mut pick = rng.random_range(0.0..total);
+        let mut idx = 0;
+        while idx + 1 < weights.len() && pick >= weights[idx] {
+            pick -= weights[idx];
+            idx += 1;
+        }
+        let (s, m) = owners[idx];
+        let (rot, origin) = posed.segment_frame(s);
+        let start = Point3::from(origin + rot * m.centre.component_mul(&posed.segment_scale(s)));
+        if posed.field(&start).value <= LEVEL {
+            continue;
+        }
+        let dir = random_direction(rng);
+        if let Some(x) = first_exit(posed, &start, &dir) {
+            if let Some(seg) = posed.field(&x).segment {
+                out.push((x, seg));
+            }
+        }
+    }
+    out
+}
+
+/// Where the ray `start + t dir` (start inside) first crosses `F = L`, by 2 mm steps and
+/// bisection.
+fn first_exit(posed: &PosedModel, start: &Point3<f64>, dir: &Vector3<f64>) -> Option<Point3<f64>> {
+    const STEP: f64 = 0.002;
+    let inside = |t: f64| posed.field(&(start + dir * t)).value > LEVEL;
+    let mut t = 0.0;
+    while inside(t + STEP) {
+        t += STEP;
+        if t > 2.0 {
+            return None;
+        }
+    }
+    let (mut lo, mut hi) = (t, t + STEP);
+    for _ in 0..40 {
+        let mid = 0.5 * (lo + hi);
+        if inside(mid) {
+            lo = mid;
+        } else {
+            hi = mid;
+        }
+    }
+    Some(start + dir * (0.5 * (lo + hi)))
+}
