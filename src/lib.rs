@@ -12,8 +12,10 @@
 pub mod check;
 pub mod field;
 pub mod io;
+pub mod mesh;
 pub mod model;
 pub mod pose;
 pub mod primitive;
+pub mod render;
 pub mod skeleton;
 pub mod synthetic;

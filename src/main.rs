@@ -15,6 +15,8 @@ struct Args {
 
 #[derive(Subcommand)]
 enum Command {
+    /// Run the built-in demonstration: models, meshes, pictures, synthetic data.
+    Demo(cli::demo::DemoArgs),
     /// Work with body model files: check, mesh, picture.
     #[command(subcommand)]
     Model(cli::model::ModelCommand),
@@ -23,6 +25,7 @@ enum Command {
 fn main() -> anyhow::Result<()> {
     let args = Args::parse();
     match args.command {
+        Command::Demo(args) => cli::demo::run(args),
         Command::Model(cmd) => cli::model::run(cmd),
     }
 }

@@ -121,6 +121,9 @@ def tube(y0, y1, n, profile, columns=1, overlap=0.7, calibrate_rounds=12):
     Returns [(centre, radii, rotation)] calibrated so that the skin at each station
     reaches the wanted half-width and half-depth.
     """
+    # Thin tubes need stations closer than their width, or the chain breaks into beads.
+    thinnest = min(min(row[1], row[2]) for row in profile)
+    n = max(n, int(math.ceil(abs(y1 - y0) / (0.9 * thinnest))) + 1)
     spacing = abs(y1 - y0) / (n - 1)
     b = spacing / overlap
     stations = []
@@ -357,10 +360,10 @@ def quadruped():
              blob([0, 0.15, 0.035], [0.025, 0.03, 0.025]),
              blob([0.04, -0.01, -0.08], [0.02, 0.015, 0.04], (0, 0, 0)),
              blob([-0.04, -0.01, -0.08], [0.02, 0.015, 0.04], (0, 0, 0))])
-    b.joint("tail", "pelvis", [0, body_y + 0.02, -0.29], mul(back, rx(deg(-30))), "xz", [(-60, 60), (-60, 60)],
+    b.joint("tail", "pelvis", [0, body_y + 0.02, -0.29], mul(back, rx(deg(30))), "xz", [(-60, 60), (-60, 60)],
             "tail", tube(0.0, 0.18, 4, [(0, 0.028, 0.03, 0, 0), (1, 0.022, 0.022, 0, 0)]))
-    t2 = [0, body_y + 0.02 + 0.18 * math.sin(deg(30)), -0.29 - 0.18 * math.cos(deg(30))]
-    b.joint("tail_tip", "tail", t2, mul(back, rx(deg(-10))), "xz", [(-60, 60), (-60, 60)], "tail_tip",
+    t2 = [0, body_y + 0.02 + 0.16 * math.sin(deg(30)), -0.29 - 0.16 * math.cos(deg(30))]
+    b.joint("tail_tip", "tail", t2, mul(back, rx(deg(20))), "xz", [(-60, 60), (-60, 60)], "tail_tip",
             tube(0.0, 0.16, 4, [(0, 0.022, 0.022, 0, 0), (1, 0.012, 0.012, 0, 0)]))
 
     def leg(prefix, parent, top, upper_len, lower_len, lims, groups, thick):

@@ -4,6 +4,7 @@
 //! so an interrupted run never leaves a half-written output.
 
 pub mod ply;
+pub mod pose;
 
 use std::io::Write;
 use std::path::{Path, PathBuf};

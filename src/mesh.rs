@@ -1,0 +1,225 @@
+//! Display meshes of the skin `max_s F_s = L` (DESIGN.md §1, "Display surface").
+//!
+//! Each segment's level set `F_s = L` is extracted on its own regular grid (in the
+//! segment frame, so the grid follows the bone) with Naive Surface Nets from the
+//! `fast-surface-nets` crate, then placed in the world. Every vertex is tagged with its
+//! segment, which gives rigid skin weights for export. The result is one closed piece
+//! per segment; pieces interpenetrate at the joints exactly as the segments' solids do,
+//! so the union seen from outside is the skin. Field evaluation stays the truth; meshes
+//! are for people.
+
+use fast_surface_nets::ndshape::{RuntimeShape, Shape as _};
+use fast_surface_nets::{SurfaceNetsBuffer, surface_nets};
+use nalgebra::{Point3, Vector3};
+use rayon::prelude::*;
+
+use crate::field::PosedModel;
+use crate::io::ply::TriMesh;
+use crate::primitive::LEVEL;
+
+/// Options of mesh extraction.
+#[derive(Debug, Clone)]
+pub struct MeshOptions {
+    /// Grid spacing, metres. Default 5 mm.
+    pub voxel: f64,
+}
+
+impl Default for MeshOptions {
+    fn default() -> Self {
+        MeshOptions { voxel: 0.005 }
+    }
+}
+
+/// Extracts the skin of a posed model as a triangle mesh (world frame, metres,
+/// counter-clockwise seen from outside), with each vertex labelled by its segment.
+pub fn extract(posed: &PosedModel, options: &MeshOptions) -> TriMesh {
+    let n = posed.model().segments().len();
+    let pieces: Vec<TriMesh> = (0..n)
+        .into_par_iter()
+        .map(|s| extract_segment(posed, s, options))
+        .collect();
+    let mut out = TriMesh {
+        labels: Some(Vec::new()),
+        ..TriMesh::default()
+    };
+    for (s, piece) in pieces.into_iter().enumerate() {
+        let base = out.vertices.len() as u32;
+        out.vertices.extend(piece.vertices.iter());
+        if let Some(labels) = out.labels.as_mut() {
+            labels.extend(std::iter::repeat_n(s as u32, piece.vertices.len()));
+        }
+        out.triangles
+            .extend(piece.triangles.iter().map(|t| t.map(|v| v + base)));
+    }
+    out
+}
+
+/// The box (segment frame `y`) outside which `F_s < L` for sure: a segment of `n`
+/// metaballs reaches `L` only where some metaball has `d ≤ ln(2n)/2`.
+fn surface_box(posed: &PosedModel, s: usize) -> Option<(Vector3<f64>, Vector3<f64>)> {
+    let model = posed.model();
+    let range = model.segments()[s].primitives.clone();
+    if range.is_empty() {
+        return None;
+    }
+    let reach = ((2.0 * range.len() as f64).ln() / 2.0).sqrt() / crate::primitive::CUTOFF_D.sqrt();
+    let scale = posed.segment_scale(s);
+    let mut lo = Vector3::repeat(f64::INFINITY);
+    let mut hi = Vector3::repeat(f64::NEG_INFINITY);
+    for m in &model.primitives()[range] {
+        let half = m.cutoff_half_extents() * reach;
+        lo = lo.inf(&(m.centre - half).component_mul(&scale));
+        hi = hi.sup(&(m.centre + half).component_mul(&scale));
+    }
+    Some((lo, hi))
+}
+
+fn extract_segment(posed: &PosedModel, s: usize, options: &MeshOptions) -> TriMesh {
+    let Some((lo, hi)) = surface_box(posed, s) else {
+        return TriMesh::default();
+    };
+    let h = options.voxel;
+    // Two voxels of padding outside the surface box keep every boundary sample outside.
+    let origin = lo - Vector3::repeat(2.0 * h);
+    let dims: [u32; 3] = std::array::from_fn(|k| (((hi[k] - lo[k]) / h).ceil() as u32) + 5);
+    let shape = RuntimeShape::<u32, 3>::new(dims);
+    let ln_level = LEVEL.ln() as f32;
+    let sdf: Vec<f32> = (0..shape.size())
+        .into_par_iter()
+        .map(|i| {
+            let [x, y, z] = shape.delinearize(i);
+            let p = origin + Vector3::new(x as f64, y as f64, z as f64) * h;
+            let f = posed.segment_field_local(s, &p);
+            ln_level - (f.max(1e-30).ln() as f32)
+        })
+        .collect();
+    let mut buffer = SurfaceNetsBuffer::default();
+    surface_nets(&sdf, &shape, [0; 3], dims.map(|d| d - 1), &mut buffer);
+    let (rot, o) = posed.segment_frame(s);
+    let vertices: Vec<Point3<f64>> = buffer
+        .positions
+        .iter()
+        .map(|p| {
+            let y = origin + Vector3::new(p[0] as f64, p[1] as f64, p[2] as f64) * h;
+            Point3::from(o + rot * y)
+        })
+        .collect();
+    let mut triangles: Vec<[u32; 3]> = buffer
+        .indices
+        .chunks_exact(3)
+        .map(|t| [t[0], t[1], t[2]])
+        .collect();
+    if signed_volume(&vertices, &triangles) < 0.0 {
+        for t in triangles.iter_mut() {
+            t.swap(1, 2);
+        }
+    }
+    TriMesh {
+        vertices,
+        triangles,
+        labels: None,
+    }
+}
+
+/// Signed volume enclosed by a closed triangle mesh (positive for outward normals).
+pub fn signed_volume(vertices: &[Point3<f64>], triangles: &[[u32; 3]]) -> f64 {
+    triangles
+        .iter()
+        .map(|t| {
+            let [a, b, c] = t.map(|i| vertices[i as usize].coords);
+            a.dot(&b.cross(&c)) / 6.0
+        })
+        .sum()
+}
+
+/// Counts of a mesh's topology, to check that it is closed and in one piece per label.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Topology {
+    /// Edges not shared by exactly two triangles of opposite orientation.
+    pub open_or_bad_edges: usize,
+    /// Connected components (through shared vertices) per label.
+    pub components_per_label: Vec<usize>,
+}
+
+/// Computes [`Topology`] of a labelled mesh (labels absent: one label).
+pub fn topology(mesh: &TriMesh) -> Topology {
+    use std::collections::HashMap;
+    let mut edges: HashMap<(u32, u32), i32> = HashMap::new();
+    for t in &mesh.triangles {
+        for k in 0..3 {
+            let (a, b) = (t[k], t[(k + 1) % 3]);
+            let key = (a.min(b), a.max(b));
+            *edges.entry(key).or_insert(0) += if a < b { 1 } else { 1000 };
+        }
+    }
+    let open_or_bad_edges = edges.values().filter(|&&v| v != 1001).count();
+    // Union-find over vertices.
+    let mut parent: Vec<u32> = (0..mesh.vertices.len() as u32).collect();
+    fn find(parent: &mut [u32], mut i: u32) -> u32 {
+        while parent[i as usize] != i {
+            parent[i as usize] = parent[parent[i as usize] as usize];
+            i = parent[i as usize];
+        }
+        i
+    }
+    for t in &mesh.triangles {
+        let a = find(&mut parent, t[0]);
+        for &v in &t[1..] {
+            let b = find(&mut parent, v);
+            parent[b as usize] = a;
+        }
+    }
+    let labels = mesh
+        .labels
+        .clone()
+        .unwrap_or_else(|| vec![0; mesh.vertices.len()]);
+    let n_labels = labels.iter().max().map_or(0, |m| *m as usize + 1);
+    let mut roots: Vec<std::collections::BTreeSet<u32>> = vec![Default::default(); n_labels];
+    for v in 0..mesh.vertices.len() as u32 {
+        let r = find(&mut parent, v);
+        roots[labels[v as usize] as usize].insert(r);
+    }
+    Topology {
+        open_or_bad_edges,
+        components_per_label: roots.iter().map(|r| r.len()).collect(),
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::model::Model;
+
+    #[test]
+    fn human_mesh_is_closed_one_piece_per_segment_and_person_sized() {
+        let model = Model::human();
+        let posed = PosedModel::new(&model, &model.rest_pose(), &model.neutral_shape());
+        let mesh = extract(&posed, &MeshOptions::default());
+        let topo = topology(&mesh);
+        assert_eq!(topo.open_or_bad_edges, 0);
+        assert_eq!(topo.components_per_label, vec![1; model.segments().len()]);
+        let (lo, hi) = mesh
+            .vertices
+            .iter()
+            .fold((f64::INFINITY, f64::NEG_INFINITY), |(lo, hi), v| {
+                (lo.min(v.y), hi.max(v.y))
+            });
+        let height = hi - lo;
+        assert!((1.6..=1.9).contains(&height), "height {height}");
+        assert!(lo.abs() < 0.02, "feet on the floor: {lo}");
+        // Every vertex lies on its segment's level set to within a fraction of a voxel.
+        for (v, &s) in mesh
+            .vertices
+            .iter()
+            .zip(mesh.labels.as_ref().unwrap())
+            .step_by(37)
+        {
+            let (f, g) = posed.segment_field_with_gradient(s as usize, v);
+            let distance = (f - LEVEL).abs() / g.norm();
+            assert!(
+                distance < 0.003,
+                "vertex {v} off the surface by {distance} m"
+            );
+        }
+    }
+}
