@@ -74,3 +74,63 @@ fn pose_model(bencher: Bencher) {
     let shape = model.neutral_shape();
     bencher.bench(|| divan::black_box(PosedModel::new(&model, &pose, &shape).params().len()));
 }
+
+/// Pose-only tracking of one frame: 4,000 noisy skin points (5 mm, 10 % outliers), all
+/// 47 pose parameters, from the previous frame's pose (every angle up to 3° and the root up
+/// to 1 cm away), with the default tracking stages; `threads` = rayon pool size.
+#[divan::bench(args = [1, 2])]
+fn track_one_frame(bencher: Bencher, threads: usize) {
+    use softcap::fit::{Frame, SequenceLayout, fit};
+    use softcap::observation::PointCloud;
+    use softcap::synthetic::{noisy_cloud, perturb_pose};
+    use softcap::track::TrackOptions;
+    let (model, pose, _) = setup();
+    let shape = model.neutral_shape();
+    let posed = PosedModel::new(&model, &pose, &shape);
+    let mut rng = StdRng::seed_from_u64(9);
+    let (points, _) = noisy_cloud(&posed, POINTS, 0.005, 0.1, 0.1, &mut rng);
+    let cloud = PointCloud::new(points, "bench").unwrap();
+    let previous = perturb_pose(&model, &pose, &mut rng, 3f64.to_radians(), 0.01);
+    let seq = SequenceLayout::new(&model, 1);
+    let init = seq.assemble(&[previous.to_params(&shape)]);
+    let free = seq.in_every_frame(&(0..model.layout().pose_len()).collect::<Vec<_>>());
+    let options = TrackOptions::default().fit;
+    let pool = rayon::ThreadPoolBuilder::new()
+        .num_threads(threads)
+        .build()
+        .unwrap();
+    let frames = [Frame {
+        observations: vec![&cloud],
+    }];
+    let iterations = fit(&model, &frames, &init, &free, &options).iterations();
+    eprintln!("track_one_frame: {iterations} solver iterations");
+    bencher.bench_local(|| {
+        pool.install(|| divan::black_box(fit(&model, &frames, &init, &free, &options).params[0]))
+    });
+}
+
+/// One assembly of the pose-only normal equations (47 × 47) from 4,000 points: the
+/// work of one solver iteration.
+#[divan::bench]
+fn normal_equations_4000(bencher: Bencher) {
+    use softcap::fit::{FitProblem, Frame, Residual, SequenceLayout};
+    use softcap::observation::PointCloud;
+    use softcap::solver::Problem;
+    let (model, pose, points) = setup();
+    let cloud = PointCloud::new(points, "bench").unwrap();
+    let frames = [Frame {
+        observations: vec![&cloud],
+    }];
+    let seq = SequenceLayout::new(&model, 1);
+    let params = seq.assemble(&[pose.to_params(&model.neutral_shape())]);
+    let free = seq.in_every_frame(&(0..model.layout().pose_len()).collect::<Vec<_>>());
+    let mut problem = FitProblem::new(
+        &model,
+        &frames,
+        Residual::Field,
+        None,
+        softcap::observation::FieldMode::Max,
+        true,
+    );
+    bencher.bench_local(|| divan::black_box(problem.normal_equations(&params, &free).cost));
+}

@@ -48,19 +48,20 @@ impl FieldSample {
     }
 }
 
-/// A rotational DOF on a segment's chain: parameter index, world axis, pivot.
+/// A rotational DOF on a segment's chain: slot in the segment's column list, world
+/// axis, pivot.
 #[derive(Debug, Clone, Copy)]
 struct AngleTerm {
-    param: usize,
+    slot: usize,
     axis: Vector3<f64>,
     pivot: Vector3<f64>,
 }
 
-/// An ancestor's length coefficient: parameter index and the world translation of the
-/// segment per unit coefficient.
+/// An ancestor's length coefficient: slot in the segment's column list and the world
+/// translation of the segment per unit coefficient.
 #[derive(Debug, Clone, Copy)]
 struct LengthTerm {
-    param: usize,
+    slot: usize,
     direction: Vector3<f64>,
 }
 
@@ -79,8 +80,11 @@ struct PosedSegment {
     centre: Vector3<f64>,
     radius2: f64,
     empty: bool,
-    length_param: usize,
-    width_param: usize,
+    /// The parameters `F_s` can depend on, as a range of `PosedModel::columns`; slots
+    /// 0–2 are the root translation.
+    columns: std::ops::Range<usize>,
+    length_slot: usize,
+    width_slot: usize,
     angle_terms: std::ops::Range<usize>,
     length_terms: std::ops::Range<usize>,
 }
@@ -95,7 +99,20 @@ pub struct PosedModel<'m> {
     segments: Vec<PosedSegment>,
     angle_terms: Vec<AngleTerm>,
     length_terms: Vec<LengthTerm>,
+    columns: Vec<usize>,
     params: Vec<f64>,
+}
+
+/// The slot of `param` in a segment's column list, appending it when new (tied
+/// parameters appear once).
+fn slot_of(columns: &mut Vec<usize>, start: usize, param: usize) -> usize {
+    match columns[start..].iter().position(|&c| c == param) {
+        Some(k) => k,
+        None => {
+            columns.push(param);
+            columns.len() - 1 - start
+        }
+    }
 }
 
 /// Per-segment evaluation result in the segment frame.
@@ -133,6 +150,7 @@ impl<'m> PosedModel<'m> {
         );
         let mut angle_terms = Vec::new();
         let mut length_terms = Vec::new();
+        let mut columns = Vec::new();
         let mut segments = Vec::with_capacity(segs.len());
         for (s, seg) in segs.iter().enumerate() {
             let iso = &posed.world_from_joint[s];
@@ -153,13 +171,15 @@ impl<'m> PosedModel<'m> {
             let centre_y = (y_min + y_max) * 0.5;
             let radius2 = ((y_max - y_min) * 0.5).norm_squared();
             let chain = skel.chain(s);
+            let c0 = columns.len();
+            columns.extend([0, 1, 2]);
             let a0 = angle_terms.len();
             for &j in chain {
                 let joint = &joints[j];
                 for k in 0..joint.dofs.len() {
                     let a = joint.first_angle + k;
                     angle_terms.push(AngleTerm {
-                        param: layout.angle(a),
+                        slot: slot_of(&mut columns, c0, layout.angle(a)),
                         axis: posed.dof_axes[a],
                         pivot: posed.dof_pivots[a].coords,
                     });
@@ -172,7 +192,7 @@ impl<'m> PosedModel<'m> {
                 let along = joints[c].offset[BONE_AXIS];
                 if along != 0.0 {
                     length_terms.push(LengthTerm {
-                        param: layout.length(segs[a].shape_group),
+                        slot: slot_of(&mut columns, c0, layout.length(segs[a].shape_group)),
                         direction: ra * (Vector3::y() * along),
                     });
                 }
@@ -187,8 +207,9 @@ impl<'m> PosedModel<'m> {
                 centre: origin + rotation * centre_y,
                 radius2,
                 empty,
-                length_param: layout.length(seg.shape_group),
-                width_param: layout.width(seg.shape_group),
+                length_slot: slot_of(&mut columns, c0, layout.length(seg.shape_group)),
+                width_slot: slot_of(&mut columns, c0, layout.width(seg.shape_group)),
+                columns: c0..columns.len(),
                 angle_terms: a0..angle_terms.len(),
                 length_terms: l0..length_terms.len(),
             });
@@ -199,6 +220,7 @@ impl<'m> PosedModel<'m> {
             segments,
             angle_terms,
             length_terms,
+            columns,
             params: params.to_vec(),
         }
     }
@@ -268,6 +290,16 @@ impl<'m> PosedModel<'m> {
             Some(y) => self.segment_field_local(s, &y),
             None => 0.0,
         }
+    }
+
+    /// `Σ_s F_s(x)` over the segments whose bound holds `x`.
+    pub fn summed_field(&self, x: &Point3<f64>) -> f64 {
+        (0..self.segments.len())
+            .filter_map(|s| {
+                self.to_segment(s, &x.coords)
+                    .map(|y| self.segment_field_local(s, &y))
+            })
+            .sum()
     }
 
     /// `F(x) = max_s F_s(x)` and the segment attaining it.
@@ -378,20 +410,114 @@ impl<'m> PosedModel<'m> {
 
     #[inline(always)]
     fn fill_row(&self, s: usize, x: &Vector3<f64>, local: &Local, row: &mut [f64]) {
+        let columns = &self.columns[self.segments[s].columns.clone()];
+        self.fill_slots(s, x, local, |slot, v| row[columns[slot]] += v);
+    }
+
+    /// Calls `add(slot, ∂F_s/∂Θ_column)` for every term of the derivative (DESIGN §2);
+    /// tied parameters receive several calls.
+    #[inline(always)]
+    fn fill_slots(
+        &self,
+        s: usize,
+        x: &Vector3<f64>,
+        local: &Local,
+        mut add: impl FnMut(usize, f64),
+    ) {
         let seg = &self.segments[s];
         let g = self.world_gradient(s, local);
-        row[0] = -g.x;
-        row[1] = -g.y;
-        row[2] = -g.z;
+        add(0, -g.x);
+        add(1, -g.y);
+        add(2, -g.z);
         for t in &self.angle_terms[seg.angle_terms.clone()] {
-            row[t.param] -= t.axis.dot(&(x - t.pivot).cross(&g));
+            add(t.slot, -t.axis.dot(&(x - t.pivot).cross(&g)));
         }
         for t in &self.length_terms[seg.length_terms.clone()] {
-            row[t.param] -= g.dot(&t.direction);
+            add(t.slot, -g.dot(&t.direction));
         }
         let (gz, z) = (&local.grad_z, &local.z);
-        row[seg.length_param] -= gz.y * z.y * seg.inv_scale.y;
-        row[seg.width_param] -= (gz.x * z.x + gz.z * z.z) * seg.inv_scale.x;
+        add(seg.length_slot, -gz.y * z.y * seg.inv_scale.y);
+        add(seg.width_slot, -(gz.x * z.x + gz.z * z.z) * seg.inv_scale.x);
+    }
+
+    /// `Σ_s F_s(x)` over every segment whose bound holds `x` — the field *blended across*
+    /// segments, which the skin is not, but which gives every nearby segment a share of
+    /// the pull of a point (used by the wide first stages of a fit, where the closest
+    /// segment is often the wrong one). Fills `columns`/`derivatives` with
+    /// `∂(Σ_s F_s)/∂Θ` (columns unique, layout indices); returns the sum.
+    pub fn summed_sparse_row(
+        &self,
+        x: &Point3<f64>,
+        columns: &mut Vec<usize>,
+        derivatives: &mut Vec<f64>,
+    ) -> f64 {
+        columns.clear();
+        derivatives.clear();
+        let mut total = 0.0;
+        for s in 0..self.segments.len() {
+            let Some(y) = self.to_segment(s, &x.coords) else {
+                continue;
+            };
+            let local = self.local_with_gradient(s, &y);
+            if local.value == 0.0 {
+                continue;
+            }
+            total += local.value;
+            let cols = &self.columns[self.segments[s].columns.clone()];
+            let first = columns.is_empty();
+            // Position in the output of each of this segment's slots.
+            let mut at = [usize::MAX; 64];
+            for (slot, &c) in cols.iter().enumerate().take(64) {
+                at[slot] = if first {
+                    columns.push(c);
+                    derivatives.push(0.0);
+                    slot
+                } else {
+                    match columns.iter().position(|&o| o == c) {
+                        Some(k) => k,
+                        None => {
+                            columns.push(c);
+                            derivatives.push(0.0);
+                            columns.len() - 1
+                        }
+                    }
+                };
+            }
+            self.fill_slots(s, &x.coords, &local, |slot, v| {
+                if let Some(&k) = at.get(slot) {
+                    if k != usize::MAX {
+                        derivatives[k] += v;
+                    }
+                }
+            });
+        }
+        total
+    }
+
+    /// The parameters `F_s` can depend on (indices of the layout), in slot order.
+    pub fn segment_columns(&self, s: usize) -> &[usize] {
+        &self.columns[self.segments[s].columns.clone()]
+    }
+
+    /// The sparse Jacobian row of `F_{s*}` at `x`: fills `values` (resized to the
+    /// segment's column count) in the order of [`PosedModel::segment_columns`] of
+    /// `s*`. Returns `F(x)` and `s*`; `values` is empty when no segment contains `x`.
+    pub fn sparse_jacobian_row(&self, x: &Point3<f64>, values: &mut Vec<f64>) -> FieldSample {
+        values.clear();
+        match self.best_local(&x.coords) {
+            Some((s, local)) => {
+                values.resize(self.segments[s].columns.len(), 0.0);
+                self.fill_slots(s, &x.coords, &local, |slot, v| values[slot] += v);
+                FieldSample {
+                    value: local.value,
+                    segment: Some(s),
+                }
+            }
+            None => FieldSample {
+                value: 0.0,
+                segment: None,
+            },
+        }
     }
 
     /// Jacobian rows of many points into `rows` (row-major, `points.len() ×
@@ -432,6 +558,31 @@ impl<'m> PosedModel<'m> {
             }
         }
         samples
+    }
+
+    /// Distance (m) from `x` to the skin `F = L`, by Newton steps along `∇ₓF` (each at
+    /// most 1 cm) until `|F − L| < 1e-6`; `None` when `x` is so far that the field is
+    /// flat there (outside every segment's bound) or the iteration does not settle.
+    pub fn distance_to_skin(&self, x: &Point3<f64>) -> Option<f64> {
+        let mut p = *x;
+        for _ in 0..60 {
+            let (f, g) = self.field_with_gradient(&p);
+            let r = f.residual();
+            if r.abs() < 1e-6 {
+                return Some((p - x).norm());
+            }
+            let n2 = g.norm_squared();
+            if n2 < 1e-18 {
+                return None;
+            }
+            let mut step = g * (-r / n2);
+            let len = step.norm();
+            if len > 0.01 {
+                step *= 0.01 / len;
+            }
+            p += step;
+        }
+        None
     }
 
     /// Scale of segment `s`: `(w, ℓ, w)`.
@@ -587,6 +738,28 @@ mod tests {
         assert_eq!(s.segment, None);
         assert_eq!(s.residual(), -LEVEL);
         assert!(row.iter().all(|&v| v == 0.0));
+    }
+
+    #[test]
+    fn sparse_rows_equal_dense_rows() {
+        let model = Model::human();
+        let mut rng = StdRng::seed_from_u64(5);
+        let pose = random_pose(&model, &mut rng, 0.5, 0.0);
+        let posed = PosedModel::new(&model, &pose, &model.neutral_shape());
+        let n = model.layout().len();
+        let mut dense = vec![0.0; n];
+        let mut values = Vec::new();
+        for (p, _) in sample_surface(&posed, 200, &mut rng) {
+            let a = posed.jacobian_row(&p, &mut dense);
+            let b = posed.sparse_jacobian_row(&p, &mut values);
+            assert_eq!(a, b);
+            let cols = posed.segment_columns(b.segment.unwrap());
+            let mut scattered = vec![0.0; n];
+            for (c, v) in cols.iter().zip(&values) {
+                scattered[*c] += v;
+            }
+            assert_eq!(scattered, dense);
+        }
     }
 
     #[test]

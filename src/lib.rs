@@ -11,11 +11,15 @@
 
 pub mod check;
 pub mod field;
+pub mod fit;
 pub mod io;
 pub mod mesh;
 pub mod model;
+pub mod observation;
 pub mod pose;
 pub mod primitive;
 pub mod render;
 pub mod skeleton;
+pub mod solver;
 pub mod synthetic;
+pub mod track;

@@ -17,6 +17,8 @@ struct Args {
 enum Command {
     /// Run the built-in demonstration: models, meshes, pictures, synthetic data.
     Demo(cli::demo::DemoArgs),
+    /// Fit a model's pose (and optionally shape) to a point cloud.
+    Fit(cli::fit::FitArgs),
     /// Work with body model files: check, mesh, picture.
     #[command(subcommand)]
     Model(cli::model::ModelCommand),
@@ -26,6 +28,7 @@ fn main() -> anyhow::Result<()> {
     let args = Args::parse();
     match args.command {
         Command::Demo(args) => cli::demo::run(args),
+        Command::Fit(args) => cli::fit::run(args),
         Command::Model(cmd) => cli::model::run(cmd),
     }
 }

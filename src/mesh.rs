@@ -121,6 +121,42 @@ fn extract_segment(posed: &PosedModel, s: usize, options: &MeshOptions) -> TriMe
     }
 }
 
+/// `n` points uniform on the surface of a triangle mesh (area-weighted triangle, then
+/// uniform barycentric coordinates); turns a posed character mesh into a synthetic scan.
+pub fn sample_triangles(mesh: &TriMesh, n: usize, rng: &mut impl rand::Rng) -> Vec<Point3<f64>> {
+    let areas: Vec<f64> = mesh
+        .triangles
+        .iter()
+        .map(|t| {
+            let [a, b, c] = t.map(|i| mesh.vertices[i as usize]);
+            0.5 * (b - a).cross(&(c - a)).norm()
+        })
+        .collect();
+    let mut cumulative = Vec::with_capacity(areas.len());
+    let mut total = 0.0;
+    for a in &areas {
+        total += a;
+        cumulative.push(total);
+    }
+    if total <= 0.0 {
+        return Vec::new();
+    }
+    (0..n)
+        .map(|_| {
+            let pick = rng.random_range(0.0..total);
+            let k = cumulative
+                .partition_point(|&c| c < pick)
+                .min(areas.len() - 1);
+            let [a, b, c] = mesh.triangles[k].map(|i| mesh.vertices[i as usize]);
+            let (mut u, mut v) = (rng.random_range(0.0..1.0), rng.random_range(0.0..1.0));
+            if u + v > 1.0 {
+                (u, v) = (1.0 - u, 1.0 - v);
+            }
+            a + (b - a) * u + (c - a) * v
+        })
+        .collect()
+}
+
 /// Signed volume enclosed by a closed triangle mesh (positive for outward normals).
 pub fn signed_volume(vertices: &[Point3<f64>], triangles: &[[u32; 3]]) -> f64 {
     triangles

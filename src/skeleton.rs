@@ -140,6 +140,15 @@ impl Skeleton {
         }
     }
 
+    /// The same skeleton with the root's rest frame and rest position turned by `turn`
+    /// (a fixed change of world frame).
+    pub(crate) fn with_root_turned(&self, turn: &Rotation3<f64>) -> Skeleton {
+        let mut s = self.clone();
+        s.joints[0].rest_rotation = turn * s.joints[0].rest_rotation;
+        s.joints[0].offset = turn * s.joints[0].offset;
+        s
+    }
+
     pub fn joints(&self) -> &[Joint] {
         &self.joints
     }

@@ -137,3 +137,63 @@ fn first_exit(posed: &PosedModel, start: &Point3<f64>, dir: &Vector3<f64>) -> Op
     }
     Some(start + dir * (0.5 * (lo + hi)))
 }
+
+/// A synthetic stereo cloud: `n` skin points with isotropic Gaussian noise of standard
+/// deviation `noise` (m), plus `outlier_fraction · n` outliers uniform in the skin's
+/// bounding box grown by `margin` (m). Returns the points and the noise-free skin points.
+pub fn noisy_cloud(
+    posed: &PosedModel,
+    n: usize,
+    noise: f64,
+    outlier_fraction: f64,
+    margin: f64,
+    rng: &mut impl Rng,
+) -> (Vec<Point3<f64>>, Vec<Point3<f64>>) {
+    let clean: Vec<Point3<f64>> = sample_surface(posed, n, rng)
+        .into_iter()
+        .map(|p| p.0)
+        .collect();
+    let mut points: Vec<Point3<f64>> = clean
+        .iter()
+        .map(|p| {
+            p + Vector3::from_fn(|_, _| {
+                let z: f64 = StandardNormal.sample(rng);
+                noise * z
+            })
+        })
+        .collect();
+    let (lo, hi) = clean.iter().fold(
+        (
+            Vector3::repeat(f64::INFINITY),
+            Vector3::repeat(f64::NEG_INFINITY),
+        ),
+        |(lo, hi), p| (lo.inf(&p.coords), hi.sup(&p.coords)),
+    );
+    let outliers = (outlier_fraction * n as f64).round() as usize;
+    for _ in 0..outliers {
+        points.push(Point3::from(Vector3::from_fn(|k, _| {
+            rng.random_range(lo[k] - margin..=hi[k] + margin)
+        })));
+    }
+    (points, clean)
+}
+
+/// `pose` with every angle moved by up to `max_angle` (rad, uniform, then clamped to the
+/// limits) and the root by up to `max_shift` (m) per axis.
+pub fn perturb_pose(
+    model: &Model,
+    pose: &Pose,
+    rng: &mut impl Rng,
+    max_angle: f64,
+    max_shift: f64,
+) -> Pose {
+    let mut p = pose.clone();
+    for a in p.angles.iter_mut() {
+        *a += rng.random_range(-max_angle..=max_angle);
+    }
+    for t in p.translation.iter_mut() {
+        *t += rng.random_range(-max_shift..=max_shift);
+    }
+    p.clamp_to_limits(model.layout());
+    p
+}

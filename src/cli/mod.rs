@@ -1,6 +1,7 @@
 //! Sub-command implementations of the `softcap` binary, one file per command group.
 
 pub mod demo;
+pub mod fit;
 pub mod model;
 
 use std::path::Path;

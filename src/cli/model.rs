@@ -27,6 +27,9 @@ pub enum ModelCommand {
         /// Pose file (JSON) to pose the body; default the rest pose.
         #[arg(long)]
         pose: Option<PathBuf>,
+        /// The world's up axis the pose is expressed in.
+        #[arg(long, value_enum, default_value_t = super::fit::Up::Y)]
+        up: super::fit::Up,
         /// Grid spacing in metres.
         #[arg(long, default_value_t = 0.005)]
         voxel: f64,
@@ -57,9 +60,10 @@ pub fn run(cmd: ModelCommand) -> anyhow::Result<()> {
             model,
             output,
             pose,
+            up,
             voxel,
         } => {
-            let m = super::load_model(&model)?;
+            let m = super::load_model(&model)?.with_up(up.into());
             let (p, s) = pose_or_rest(&m, pose.as_deref())?;
             anyhow::ensure!(
                 voxel > 0.0 && voxel.is_finite(),

@@ -28,6 +28,9 @@ use crate::pose::{Pose, Shape};
 #[serde(deny_unknown_fields)]
 struct PoseFile {
     model: String,
+    /// The world's up axis the pose is expressed in (`y` when absent).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    up: Option<String>,
     translation_m: [f64; 3],
     #[serde(default)]
     angles_deg: BTreeMap<String, f64>,
@@ -48,6 +51,13 @@ pub fn parse_pose(text: &str, model: &Model) -> Result<(Pose, Shape), String> {
         return Err(format!(
             "pose written for model `{}`, not for `{}`",
             file.model, model.name
+        ));
+    }
+    let up = file.up.as_deref().unwrap_or("y");
+    if up != model.up().letter().to_string() {
+        return Err(format!(
+            "pose written for a {up}-up world, but the model is {}-up (pass --up {up})",
+            model.up().letter()
         ));
     }
     if file.translation_m.iter().any(|v| !v.is_finite()) {
@@ -94,6 +104,7 @@ pub fn pose_to_json(model: &Model, pose: &Pose, shape: &Shape) -> String {
     let layout = model.layout();
     let file = PoseFile {
         model: model.name.clone(),
+        up: (model.up() != crate::skeleton::Axis::Y).then(|| model.up().letter().to_string()),
         translation_m: pose.translation.into(),
         angles_deg: pose
             .angles

@@ -467,5 +467,6 @@ fn build(ctx: &Ctx, file: FileModel) -> Result<Model, ModelError> {
         shape_groups,
         presets,
         layout,
+        up: Axis::Y,
     })
 }

@@ -17,7 +17,7 @@ pub use file::{ModelError, ModelErrorKind};
 
 use crate::pose::{ParamLayout, Pose, Shape};
 use crate::primitive::Metaball;
-use crate::skeleton::Skeleton;
+use crate::skeleton::{Axis, Skeleton};
 
 /// A body segment: the rigid frame of one joint (same index) and the metaballs on it.
 /// Only metaballs of one segment blend with each other (paper Eq. 2).
@@ -46,6 +46,7 @@ pub struct Model {
     shape_groups: Vec<String>,
     presets: BTreeMap<String, Vec<usize>>,
     layout: ParamLayout,
+    up: Axis,
 }
 
 /// The human model shipped with softcap (`models/human.toml`).
@@ -114,6 +115,26 @@ impl Model {
     /// The neutral shape: every coefficient 1.
     pub fn neutral_shape(&self) -> Shape {
         Shape::neutral(&self.layout)
+    }
+
+    /// The world axis the model's up (its file's +y) is turned onto: `Y` as loaded.
+    pub fn up(&self) -> Axis {
+        self.up
+    }
+
+    /// This model in a world whose up axis is `up` (`Y` or `Z`): the root's rest frame
+    /// (and rest position) is turned so that the model's +y maps onto the world's `up`
+    /// and its front (+z) onto world −y for a z-up world, as in the capture layouts of
+    /// DESIGN.md §6. Joint angles keep their meaning relative to the body.
+    pub fn with_up(&self, up: Axis) -> Model {
+        let mut m = self.clone();
+        let turn = match up {
+            Axis::Z => Axis::X.rotation(std::f64::consts::FRAC_PI_2),
+            _ => nalgebra::Rotation3::identity(),
+        };
+        m.skeleton = self.skeleton.with_root_turned(&turn);
+        m.up = up;
+        m
     }
 
     /// Segment index by name.

@@ -1,0 +1,139 @@
+//! `softcap fit`: fit a model to one point cloud.
+
+use std::path::PathBuf;
+
+use anyhow::Context;
+use clap::{Args as ClapArgs, ValueEnum};
+use softcap::fit::{FitOptions, Frame, SequenceLayout, fit};
+use softcap::io::{ply, pose as pose_io};
+use softcap::model::Model;
+use softcap::observation::PointCloud;
+use softcap::pose::Pose;
+use softcap::skeleton::Axis;
+
+/// The world's up axis.
+#[derive(Clone, Copy, ValueEnum)]
+pub enum Up {
+    Y,
+    Z,
+}
+
+impl From<Up> for Axis {
+    fn from(u: Up) -> Axis {
+        match u {
+            Up::Y => Axis::Y,
+            Up::Z => Axis::Z,
+        }
+    }
+}
+
+#[derive(ClapArgs)]
+pub struct FitArgs {
+    /// Point cloud (PLY, world frame, metres).
+    cloud: PathBuf,
+    /// Model file, or `human` / `quadruped`.
+    #[arg(long, default_value = "human")]
+    model: PathBuf,
+    /// Starting pose (JSON); default: the rest pose standing at the cloud's median.
+    #[arg(long)]
+    init: Option<PathBuf>,
+    /// Also fit the shape (segment lengths and widths).
+    #[arg(long)]
+    shape: bool,
+    /// Free only the parameters of this model preset (e.g. `upper_body`).
+    #[arg(long)]
+    preset: Option<String>,
+    /// The world's up axis.
+    #[arg(long, value_enum, default_value_t = Up::Y)]
+    up: Up,
+    /// Output pose file (JSON).
+    #[arg(short, long)]
+    output: PathBuf,
+}
+
+pub fn run(args: FitArgs) -> anyhow::Result<()> {
+    let model = super::load_model(&args.model)?.with_up(args.up.into());
+    let layout = model.layout();
+    let points = ply::read_points(&args.cloud)?;
+    let cloud = PointCloud::new(points, &args.cloud.display().to_string())?;
+    if cloud.dropped > 0 {
+        eprintln!(
+            "{}: ignored {} non-finite points",
+            args.cloud.display(),
+            cloud.dropped
+        );
+    }
+    let (start, shape) = match &args.init {
+        Some(p) => pose_io::read_pose(p, &model)?,
+        None => (standing_at_median(&model, &cloud), model.neutral_shape()),
+    };
+    let mut free: Vec<usize> = match &args.preset {
+        Some(name) => model
+            .preset(name)
+            .with_context(|| {
+                format!(
+                    "model `{}` has no preset `{name}` (it has: {})",
+                    model.name,
+                    model.preset_names().collect::<Vec<_>>().join(", ")
+                )
+            })?
+            .iter()
+            .copied()
+            .filter(|&i| i < layout.pose_len())
+            .collect(),
+        None => (0..layout.pose_len()).collect(),
+    };
+    if args.shape {
+        free.extend(layout.pose_len()..layout.len());
+    }
+    let seq = SequenceLayout::new(&model, 1);
+    let frames = [Frame {
+        observations: vec![&cloud],
+    }];
+    let result = fit(
+        &model,
+        &frames,
+        &seq.assemble(&[start.to_params(&shape)]),
+        &seq.in_every_frame(&free),
+        &FitOptions::default(),
+    );
+    let (pose, shape) = Pose::from_params(layout, &seq.frame_params(&result.params, 0));
+    pose_io::write_pose(&args.output, &model, &pose, &shape)?;
+    for (residual, r) in &result.stages {
+        println!(
+            "stage {residual:?}: {} iterations, cost {:.4e} -> {:.4e}, {:?}",
+            r.iterations, r.initial_cost, r.final_cost, r.termination
+        );
+    }
+    println!(
+        "{} points, {:.1} % within {:.0} mm of the fitted skin; pose written to {}",
+        cloud.points().len(),
+        result.inlier_fraction[0] * 100.0,
+        FitOptions::default().inlier_distance * 1e3,
+        args.output.display()
+    );
+    match result.failure {
+        Some(why) => anyhow::bail!("the fit failed: {why}"),
+        None => Ok(()),
+    }
+}
+
+/// The rest pose moved so that the model's rest centroid sits on the cloud's
+/// per-axis median.
+fn standing_at_median(model: &Model, cloud: &PointCloud) -> Pose {
+    let median = |k: usize| {
+        let mut v: Vec<f64> = cloud.points().iter().map(|p| p[k]).collect();
+        v.sort_by(f64::total_cmp);
+        v[v.len() / 2]
+    };
+    let target = nalgebra::Vector3::new(median(0), median(1), median(2));
+    let mut pose = model.rest_pose();
+    let posed = softcap::field::PosedModel::new(model, &pose, &model.neutral_shape());
+    let n = model.segments().len() as f64;
+    let centre: nalgebra::Vector3<f64> = (0..model.segments().len())
+        .map(|s| posed.segment_frame(s).1)
+        .sum::<nalgebra::Vector3<f64>>()
+        / n;
+    pose.translation += target - centre;
+    pose
+}

@@ -1,0 +1,216 @@
+//! Observations: measurements that say where the skin `F = L` must be (DESIGN.md §3,
+//! paper §4).
+//!
+//! An observation set is one *type* of measurement (stereo 3-D points, silhouette rays,
+//! …). Each observation reports, at a posed model, a field value and its sparse
+//! derivative with respect to the model's parameters; the estimator ([`crate::fit`])
+//! turns them into residuals, weights each type by Eq. 6 and solves. New types plug in
+//! by implementing [`ObservationSet`]; the solver does not change.
+
+use nalgebra::Point3;
+
+use crate::field::PosedModel;
+
+/// What an observation asks of the field at its point.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Target {
+    /// `F = L`: the point lies on the skin (3-D points, silhouette rays).
+    Level,
+    /// `F ≤ L`: the point lies outside the body (background rays); no residual otherwise.
+    AtMostLevel,
+}
+
+/// Which field an observation measures.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, serde::Serialize)]
+pub enum FieldMode {
+    /// `F = max_s F_s`, the skin (paper Eq. 5).
+    Max,
+    /// `Σ_s F_s`, blended across segments (see [`PosedModel::summed_sparse_row`]).
+    Sum,
+}
+
+/// Reusable buffers of [`ObservationSet::linearize`].
+#[derive(Debug, Default)]
+pub struct Scratch {
+    pub columns: Vec<usize>,
+    pub derivatives: Vec<f64>,
+}
+
+/// One observation linearised at a posed model: the field value and its derivatives at
+/// the parameters `columns` (indices of the model's layout, unique; empty when the
+/// observation misses every segment).
+#[derive(Debug)]
+pub struct Linearized<'a> {
+    pub value: f64,
+    pub columns: &'a [usize],
+    pub derivatives: &'a [f64],
+}
+
+/// A set of observations of one type.
+pub trait ObservationSet: Sync {
+    /// The type's name, e.g. `points` (reports and per-type weights).
+    fn kind(&self) -> &str;
+    /// Number of observations.
+    fn len(&self) -> usize;
+    fn is_empty(&self) -> bool {
+        self.len() == 0
+    }
+    /// The user weight `λ_type ∈ (0, 1]` of Eq. 6.
+    fn lambda(&self) -> f64;
+    /// What the observations ask of the field.
+    fn target(&self) -> Target {
+        Target::Level
+    }
+    /// Per-observation weight (default 1).
+    fn weight(&self, _i: usize) -> f64 {
+        1.0
+    }
+    /// The field at observation `i` (0 where the observation misses every segment).
+    fn value(&self, posed: &PosedModel, mode: FieldMode, i: usize) -> f64;
+    /// The field and its sparse derivative at observation `i`, in `scratch`.
+    fn linearize<'s>(
+        &self,
+        posed: &PosedModel,
+        mode: FieldMode,
+        i: usize,
+        scratch: &'s mut Scratch,
+    ) -> Linearized<'s>;
+    /// Approximate distance (m) from observation `i` to the skin, `|F − L| / ‖∇ₓF‖`
+    /// (∞ where the field is flat); used to judge whether a fit succeeded.
+    fn skin_distance(&self, posed: &PosedModel, i: usize) -> f64;
+}
+
+/// Why observations could not be built.
+#[derive(Debug, thiserror::Error)]
+pub enum ObservationError {
+    #[error("{source_name}: the point cloud is empty")]
+    Empty { source_name: String },
+    #[error("{source_name}: none of the {count} points is finite")]
+    NoFinitePoints { source_name: String, count: usize },
+    #[error("{source_name}: λ = {lambda} is not in (0, 1]")]
+    BadLambda { source_name: String, lambda: f64 },
+}
+
+/// 3-D points (stereo, depth sensors) that should lie on the skin: residual
+/// `F_{s*}(x) − L` with `s*` re-chosen at every evaluation (Eq. 5). World frame, metres.
+#[derive(Debug, Clone)]
+pub struct PointCloud {
+    points: Vec<Point3<f64>>,
+    weights: Option<Vec<f64>>,
+    lambda: f64,
+    /// Points dropped at construction because a coordinate was not finite.
+    pub dropped: usize,
+}
+
+impl PointCloud {
+    /// Builds a point set from `points`, dropping non-finite ones. `source_name` (a file
+    /// name, usually) names the cloud in errors.
+    pub fn new(
+        points: Vec<Point3<f64>>,
+        source_name: &str,
+    ) -> Result<PointCloud, ObservationError> {
+        if points.is_empty() {
+            return Err(ObservationError::Empty {
+                source_name: source_name.into(),
+            });
+        }
+        let count = points.len();
+        let points: Vec<Point3<f64>> = points
+            .into_iter()
+            .filter(|p| p.iter().all(|c| c.is_finite()))
+            .collect();
+        if points.is_empty() {
+            return Err(ObservationError::NoFinitePoints {
+                source_name: source_name.into(),
+                count,
+            });
+        }
+        Ok(PointCloud {
+            dropped: count - points.len(),
+            points,
+            weights: None,
+            lambda: 1.0,
+        })
+    }
+
+    /// Sets `λ_points` of Eq. 6.
+    pub fn with_lambda(mut self, lambda: f64) -> Result<PointCloud, ObservationError> {
+        if !(lambda > 0.0 && lambda <= 1.0) {
+            return Err(ObservationError::BadLambda {
+                source_name: "points".into(),
+                lambda,
+            });
+        }
+        self.lambda = lambda;
+        Ok(self)
+    }
+
+    /// Sets per-point weights (same length as the points, non-negative).
+    pub fn with_weights(mut self, weights: Vec<f64>) -> PointCloud {
+        assert_eq!(weights.len(), self.points.len());
+        self.weights = Some(weights);
+        self
+    }
+
+    pub fn points(&self) -> &[Point3<f64>] {
+        &self.points
+    }
+}
+
+impl ObservationSet for PointCloud {
+    fn kind(&self) -> &str {
+        "points"
+    }
+    fn len(&self) -> usize {
+        self.points.len()
+    }
+    fn lambda(&self) -> f64 {
+        self.lambda
+    }
+    fn weight(&self, i: usize) -> f64 {
+        self.weights.as_ref().map_or(1.0, |w| w[i])
+    }
+    fn value(&self, posed: &PosedModel, mode: FieldMode, i: usize) -> f64 {
+        match mode {
+            FieldMode::Max => posed.field(&self.points[i]).value,
+            FieldMode::Sum => posed.summed_field(&self.points[i]),
+        }
+    }
+    fn linearize<'s>(
+        &self,
+        posed: &PosedModel,
+        mode: FieldMode,
+        i: usize,
+        scratch: &'s mut Scratch,
+    ) -> Linearized<'s> {
+        let value = match mode {
+            FieldMode::Max => {
+                let sample = posed.sparse_jacobian_row(&self.points[i], &mut scratch.derivatives);
+                scratch.columns.clear();
+                if let Some(s) = sample.segment {
+                    scratch.columns.extend_from_slice(posed.segment_columns(s));
+                }
+                sample.value
+            }
+            FieldMode::Sum => posed.summed_sparse_row(
+                &self.points[i],
+                &mut scratch.columns,
+                &mut scratch.derivatives,
+            ),
+        };
+        Linearized {
+            value,
+            columns: &scratch.columns,
+            derivatives: &scratch.derivatives,
+        }
+    }
+    fn skin_distance(&self, posed: &PosedModel, i: usize) -> f64 {
+        let (sample, g) = posed.field_with_gradient(&self.points[i]);
+        let n = g.norm();
+        if n > 1e-12 {
+            sample.residual().abs() / n
+        } else {
+            f64::INFINITY
+        }
+    }
+}

@@ -1,0 +1,105 @@
+//! Tracking: fit each frame's pose starting from the previous frame's (DESIGN.md §5.2,
+//! paper §5.1), with an optional constant-velocity prediction.
+//!
+//! Shape is held fixed; every frame is an independent pose-only fit of
+//! [`crate::fit::fit`], so a frame that fails is reported and the next one starts from the
+//! last good pose instead of from garbage.
+
+use crate::fit::{FitOptions, FitResult, Frame, SequenceLayout, Stage, fit};
+use crate::model::Model;
+use crate::observation::ObservationSet;
+use crate::pose::{Pose, Shape};
+
+/// Options of [`track`].
+#[derive(Debug, Clone)]
+pub struct TrackOptions {
+    /// The per-frame fit. Default: a short wide stage over all DOFs, then `F − L`, with
+    /// the weak prior holding undetermined DOFs at the prediction.
+    pub fit: FitOptions,
+    /// Predict each start as `θ_t + (θ_t − θ_{t−1})` (clamped to the limits) instead of
+    /// `θ_t`. Default false.
+    pub constant_velocity: bool,
+    /// Indices (in the model's layout) of the pose parameters to fit; default every pose
+    /// parameter.
+    pub free: Option<Vec<usize>>,
+}
+
+impl Default for TrackOptions {
+    fn default() -> Self {
+        TrackOptions {
+            fit: FitOptions {
+                stages: vec![Stage::wide(None, 8), Stage::field(10)],
+                prior_stiffness: 1e-3,
+                ..FitOptions::default()
+            },
+            constant_velocity: false,
+            free: None,
+        }
+    }
+}
+
+/// One tracked frame.
+#[derive(Debug, Clone)]
+pub struct TrackedFrame {
+    pub pose: Pose,
+    pub fit: FitResult,
+}
+
+/// Tracks `frames` (each a list of observation sets) from `initial`, with `shape` fixed.
+/// `progress(k, frame)` is called after frame `k`.
+pub fn track(
+    model: &Model,
+    shape: &Shape,
+    frames: &[Vec<&dyn ObservationSet>],
+    initial: &Pose,
+    options: &TrackOptions,
+    mut progress: impl FnMut(usize, &TrackedFrame),
+) -> Vec<TrackedFrame> {
+    let layout = model.layout();
+    let seq = SequenceLayout::new(model, 1);
+    let free_local: Vec<usize> = options
+        .free
+        .clone()
+        .unwrap_or_else(|| (0..layout.pose_len()).collect());
+    let free = seq.in_every_frame(&free_local);
+    let mut out: Vec<TrackedFrame> = Vec::with_capacity(frames.len());
+    let mut last_good: Vec<Pose> = vec![initial.clone()];
+    for (k, observations) in frames.iter().enumerate() {
+        let current = &last_good[last_good.len() - 1];
+        let start = match (options.constant_velocity, last_good.len() >= 2) {
+            (true, true) => predict(model, &last_good[last_good.len() - 2], current),
+            _ => current.clone(),
+        };
+        let problem_frames = [Frame {
+            observations: observations.clone(),
+        }];
+        let init = seq.assemble(&[start.to_params(shape)]);
+        let result = fit(model, &problem_frames, &init, &free, &options.fit);
+        let (pose, _) = Pose::from_params(layout, &seq.frame_params(&result.params, 0));
+        if result.failure.is_none() {
+            last_good.push(pose.clone());
+            if last_good.len() > 2 {
+                last_good.remove(0);
+            }
+        }
+        let tracked = TrackedFrame { pose, fit: result };
+        progress(k, &tracked);
+        out.push(tracked);
+    }
+    out
+}
+
+/// Constant-velocity prediction `b + (b − a)`, clamped to the joint limits.
+pub fn predict(model: &Model, a: &Pose, b: &Pose) -> Pose {
+    let mut p = Pose {
+        translation: b.translation * 2.0 - a.translation,
+        angles: a
+            .angles
+            .iter()
+            .zip(&b.angles)
+            .map(|(x, y)| 2.0 * y - x)
+            .collect(),
+    };
+    p.clamp_to_limits(model.layout());
+    p
+}
