@@ -741,6 +741,32 @@ mod tests {
     }
 
     #[test]
+    fn summed_field_rows_match_finite_differences() {
+        let model = Model::human();
+        let mut rng = StdRng::seed_from_u64(8);
+        let pose = random_pose(&model, &mut rng, 0.8, 0.1);
+        let params = pose.to_params(&model.neutral_shape());
+        let posed = PosedModel::from_params(&model, &params);
+        let n = model.layout().len();
+        let (mut cols, mut vals) = (Vec::new(), Vec::new());
+        for (p, _) in sample_surface(&posed, 30, &mut rng) {
+            let v = posed.summed_sparse_row(&p, &mut cols, &mut vals);
+            assert!(v >= posed.field(&p).value);
+            let mut analytic = vec![0.0; n];
+            for (c, d) in cols.iter().zip(&vals) {
+                analytic[*c] += d;
+            }
+            let numeric = central_difference(
+                |q| PosedModel::from_params(&model, q).summed_field(&p),
+                &params,
+                1e-6,
+            );
+            let check = compare_jacobians(&analytic, &numeric, n);
+            assert!(check.max_relative_error < 1e-6, "{check:?}");
+        }
+    }
+
+    #[test]
     fn sparse_rows_equal_dense_rows() {
         let model = Model::human();
         let mut rng = StdRng::seed_from_u64(5);

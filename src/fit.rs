@@ -53,9 +53,12 @@ pub struct Stage {
     /// no shape: errors compound down the kinematic chains, so the trunk is placed before
     /// the limbs. `None`: every free parameter.
     pub max_depth: Option<usize>,
-    /// The field observations measure: wide stages use the blended `Σ_s F_s`, so that a
-    /// misplaced limb still feels its points where another segment is closer to them.
+    /// The field observations measure (wide and final stages alike use the skin's
+    /// `max_s F_s`; the blended `Σ_s F_s` was measured to shrink the basin).
     pub field: FieldMode,
+    /// Use every `subsample`-th observation of each set (1: all). Early stages only need
+    /// the gist of the data.
+    pub subsample: usize,
     pub lm: LmOptions,
 }
 
@@ -67,6 +70,7 @@ impl Stage {
             robust_scale: Some(0.5),
             max_depth,
             field: FieldMode::Max,
+            subsample: 1,
             lm: LmOptions {
                 max_iterations,
                 cost_tolerance: 1e-4,
@@ -83,6 +87,7 @@ impl Stage {
             robust_scale: None,
             max_depth: None,
             field: FieldMode::Max,
+            subsample: 1,
             lm: LmOptions {
                 max_iterations,
                 cost_tolerance: 1e-6,
@@ -234,6 +239,7 @@ pub struct FitProblem<'a> {
     residual: Residual,
     robust_scale: Option<f64>,
     field: FieldMode,
+    stride: usize,
     /// `c_t` per frame and observation set; computed by the first assembly (Eq. 6 at the
     /// start of the solve) unless set.
     weights: Option<Vec<Vec<f64>>>,
@@ -327,10 +333,17 @@ impl<'a> FitProblem<'a> {
             residual,
             robust_scale,
             field,
+            stride: 1,
             weights: None,
             parallel,
             prior: None,
         }
+    }
+
+    /// Uses every `stride`-th observation only.
+    pub fn with_stride(mut self, stride: usize) -> FitProblem<'a> {
+        self.stride = stride.max(1);
+        self
     }
 
     /// Adds the weak prior towards `reference` (see [`FitOptions::prior_stiffness`]).
@@ -364,10 +377,12 @@ impl<'a> FitProblem<'a> {
     fn map_chunks<T: Send>(
         &self,
         n: usize,
-        work: impl Fn(std::ops::Range<usize>) -> T + Sync,
+        work: impl Fn(std::iter::StepBy<std::ops::Range<usize>>) -> T + Sync,
     ) -> Vec<T> {
-        let make = |k: usize| k * CHUNK..((k + 1) * CHUNK).min(n);
-        let count = n.div_ceil(CHUNK);
+        // Each chunk holds CHUNK used observations; with a stride they are spread out.
+        let span = CHUNK * self.stride;
+        let make = |k: usize| (k * span..((k + 1) * span).min(n)).step_by(self.stride);
+        let count = n.div_ceil(span);
         if self.parallel {
             (0..count).into_par_iter().map(|k| work(make(k))).collect()
         } else {
@@ -412,7 +427,7 @@ impl<'a> FitProblem<'a> {
             for (j, set) in frame.observations.iter().enumerate() {
                 let e = pooled.entry(set.kind()).or_insert((0.0, 0));
                 e.0 += grad_sq[f][j];
-                e.1 += set.len();
+                e.1 += set.len().div_ceil(self.stride);
             }
         }
         self.frames
@@ -672,6 +687,7 @@ pub fn fit(
             stage.field,
             options.parallel,
         )
+        .with_stride(stage.subsample)
         .with_prior(init, options.prior_stiffness);
         let report = solver::solve(
             &mut problem,

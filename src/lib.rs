@@ -16,6 +16,7 @@ pub mod io;
 pub mod mesh;
 pub mod model;
 pub mod observation;
+pub mod pipeline;
 pub mod pose;
 pub mod primitive;
 pub mod render;

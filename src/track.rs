@@ -9,12 +9,14 @@ use crate::fit::{FitOptions, FitResult, Frame, SequenceLayout, Stage, fit};
 use crate::model::Model;
 use crate::observation::ObservationSet;
 use crate::pose::{Pose, Shape};
+use crate::solver::LmOptions;
 
 /// Options of [`track`].
 #[derive(Debug, Clone)]
 pub struct TrackOptions {
-    /// The per-frame fit. Default: a short wide stage over all DOFs, then `F − L`, with
-    /// the weak prior holding undetermined DOFs at the prediction.
+    /// The per-frame fit. Default: a short wide stage over all DOFs on every 8th point,
+    /// then at most 6 iterations of `F − L` on all points (stopping at a 1e-4 relative
+    /// cost decrease), with the weak prior holding undetermined DOFs at the prediction.
     pub fit: FitOptions,
     /// Predict each start as `θ_t + (θ_t − θ_{t−1})` (clamped to the limits) instead of
     /// `θ_t`. Default false.
@@ -28,7 +30,19 @@ impl Default for TrackOptions {
     fn default() -> Self {
         TrackOptions {
             fit: FitOptions {
-                stages: vec![Stage::wide(None, 8), Stage::field(10)],
+                stages: vec![
+                    Stage {
+                        subsample: 8,
+                        ..Stage::wide(None, 8)
+                    },
+                    Stage {
+                        lm: LmOptions {
+                            cost_tolerance: 1e-4,
+                            ..Stage::field(6).lm
+                        },
+                        ..Stage::field(6)
+                    },
+                ],
                 prior_stiffness: 1e-3,
                 ..FitOptions::default()
             },

@@ -97,3 +97,88 @@ fn bad_inputs_fail_cleanly() {
     assert!(!out.status.success());
     assert!(String::from_utf8_lossy(&out.stderr).contains("/nonexistent/model.toml"));
 }
+
+#[test]
+fn fit_command_fits_and_reports_failures() {
+    use rand::{SeedableRng, rngs::StdRng};
+    use softcap::field::PosedModel;
+    use softcap::model::Model;
+    let model = Model::human();
+    let mut rng = StdRng::seed_from_u64(2);
+    let truth = softcap::synthetic::random_pose(&model, &mut rng, 0.3, 0.0);
+    let posed = PosedModel::new(&model, &truth, &model.neutral_shape());
+    let (points, _) = softcap::synthetic::noisy_cloud(&posed, 3000, 0.003, 0.05, 0.1, &mut rng);
+    let cloud = tmp("cloud.ply");
+    softcap::io::ply::write_points(&cloud, &points).unwrap();
+    let start = tmp("start.json");
+    let near = softcap::synthetic::perturb_pose(&model, &truth, &mut rng, 0.05, 0.01);
+    softcap::io::pose::write_pose(&start, &model, &near, &model.neutral_shape()).unwrap();
+    let fitted = tmp("fitted.json");
+    let c = cloud.to_str().unwrap();
+    let out = softcap(&[
+        "fit",
+        c,
+        "--init",
+        start.to_str().unwrap(),
+        "-o",
+        fitted.to_str().unwrap(),
+    ]);
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let (pose, _) = softcap::io::pose::read_pose(&fitted, &model).unwrap();
+    assert!((pose.translation - truth.translation).norm() < 0.01);
+
+    // A cloud far from where the body starts: a failed fit, said so, non-zero exit.
+    let far: Vec<_> = points
+        .iter()
+        .map(|p| p + nalgebra::Vector3::new(3.0, 0.0, 0.0))
+        .collect();
+    let far_path = tmp("far.ply");
+    softcap::io::ply::write_points(&far_path, &far).unwrap();
+    let out = softcap(&[
+        "fit",
+        far_path.to_str().unwrap(),
+        "--init",
+        start.to_str().unwrap(),
+        "-o",
+        tmp("f.json").to_str().unwrap(),
+    ]);
+    assert!(!out.status.success());
+    assert!(String::from_utf8_lossy(&out.stderr).contains("the fit failed"));
+
+    // An empty cloud, and a pose written for another model.
+    let empty = tmp("empty.ply");
+    softcap::io::ply::write_points(&empty, &[]).unwrap();
+    let out = softcap(&[
+        "fit",
+        empty.to_str().unwrap(),
+        "-o",
+        tmp("e.json").to_str().unwrap(),
+    ]);
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(
+        !out.status.success() && err.contains("empty.ply") && err.contains("empty"),
+        "{err}"
+    );
+    let quad_pose = tmp("quad.json");
+    let quad = Model::quadruped();
+    softcap::io::pose::write_pose(&quad_pose, &quad, &quad.rest_pose(), &quad.neutral_shape())
+        .unwrap();
+    let out = softcap(&[
+        "fit",
+        c,
+        "--init",
+        quad_pose.to_str().unwrap(),
+        "-o",
+        tmp("q.json").to_str().unwrap(),
+    ]);
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(
+        !out.status.success() && err.contains("quad.json") && err.contains("quadruped"),
+        "{err}"
+    );
+    assert!(!err.contains("panicked"));
+}

@@ -114,6 +114,134 @@ pub fn run(args: DemoArgs) -> anyhow::Result<()> {
             check.max_relative_error
         );
     }
+    synthetic_fit(out, &mut rng)?;
     println!("outputs in {}", out.display());
+    Ok(())
+}
+
+/// Shape and motion from synthetic scans: a body of unknown proportions (every length
+/// and width 8 % off the model's) moves through five poses; a joint shape-and-pose fit
+/// on the first frame's neighbourhood, then tracking, then the errors against the truth.
+fn synthetic_fit(out: &std::path::Path, rng: &mut StdRng) -> anyhow::Result<()> {
+    use softcap::fit::{FitOptions, Frame, SequenceLayout, fit};
+    use softcap::observation::{ObservationSet, PointCloud};
+    use softcap::pose::Pose;
+    use softcap::track::{TrackOptions, track};
+
+    let model = Model::human();
+    let layout = model.layout();
+    println!("== synthetic capture: shape and motion of a human whose proportions are unknown");
+    let mut truth_shape = model.neutral_shape();
+    for (k, c) in truth_shape.coefficients.iter_mut().enumerate() {
+        *c = if k % 2 == 0 { 1.08 } else { 0.92 };
+    }
+    let a = synthetic::random_pose(&model, rng, 0.5, 0.0);
+    let b = synthetic::random_pose(&model, rng, 0.5, 0.0);
+    let poses: Vec<Pose> = (0..5)
+        .map(|k| {
+            let t = k as f64 / 12.0;
+            let mut p = a.clone();
+            for (x, y) in p.angles.iter_mut().zip(&b.angles) {
+                *x += t * (y - *x);
+            }
+            p
+        })
+        .collect();
+    let clouds: Vec<PointCloud> = poses
+        .iter()
+        .map(|p| {
+            let posed = PosedModel::new(&model, p, &truth_shape);
+            let (points, _) = synthetic::noisy_cloud(&posed, 4000, 0.003, 0.05, 0.1, rng);
+            PointCloud::new(points, "synthetic")
+        })
+        .collect::<Result<_, _>>()?;
+    ply::write_points(&out.join("synthetic_frame0.ply"), clouds[0].points())?;
+
+    // Shape and pose on frames 0, 2 and 4 together, from the model's own shape and
+    // poses 5° off.
+    let keys = [0, 2, 4];
+    let seq = SequenceLayout::new(&model, keys.len());
+    let starts: Vec<Vec<f64>> = keys
+        .iter()
+        .map(|&k| {
+            synthetic::perturb_pose(&model, &poses[k], rng, 5f64.to_radians(), 0.02)
+                .to_params(&model.neutral_shape())
+        })
+        .collect();
+    let frames: Vec<Frame> = keys
+        .iter()
+        .map(|&k| Frame {
+            observations: vec![&clouds[k]],
+        })
+        .collect();
+    let t = Instant::now();
+    let all: Vec<usize> = (0..seq.len()).collect();
+    let joint = fit(
+        &model,
+        &frames,
+        &seq.assemble(&starts),
+        &all,
+        &FitOptions::default(),
+    );
+    let (first, shape) = Pose::from_params(layout, &seq.frame_params(&joint.params, 0));
+    let errors: Vec<f64> = shape
+        .coefficients
+        .iter()
+        .zip(&truth_shape.coefficients)
+        .map(|(f, t)| (f / t - 1.0).abs() * 100.0)
+        .collect();
+    let mut sorted = errors.clone();
+    sorted.sort_by(f64::total_cmp);
+    println!(
+        "   shape fit (3 frames, 4,000 points each, 3 mm noise, 5 % outliers): {} iterations, {:.0} ms; coefficient errors median {:.2} %, worst {:.2} % ({})",
+        joint.iterations(),
+        t.elapsed().as_secs_f64() * 1e3,
+        sorted[sorted.len() / 2],
+        sorted[sorted.len() - 1],
+        layout.names()[layout.pose_len()
+            + errors
+                .iter()
+                .position(|e| *e == sorted[sorted.len() - 1])
+                .unwrap_or(0)]
+    );
+    let observations: Vec<Vec<&dyn ObservationSet>> = clouds
+        .iter()
+        .map(|c| vec![c as &dyn ObservationSet])
+        .collect();
+    let t = Instant::now();
+    let tracked = track(
+        &model,
+        &shape,
+        &observations,
+        &first,
+        &TrackOptions::default(),
+        |_, _| {},
+    );
+    let per_frame = t.elapsed().as_secs_f64() * 1e3 / tracked.len() as f64;
+    for (k, (f, truth)) in tracked.iter().zip(&poses).enumerate() {
+        let root = (f.pose.translation - truth.translation).norm() * 1e3;
+        let knee = model.layout().index_of("l_shin.x").map_or(0.0, |i| {
+            (f.pose.angles[i - 3] - truth.angles[i - 3]).to_degrees()
+        });
+        println!(
+            "   frame {k}: root error {root:.1} mm, left knee error {knee:+.2}°, {:.0} % of points within 2 cm, {} iterations",
+            f.fit.inlier_fraction[0] * 100.0,
+            f.fit.iterations()
+        );
+        pose_io::write_pose(
+            &out.join(format!("synthetic_fit_{k}.json")),
+            &model,
+            &f.pose,
+            &shape,
+        )?;
+    }
+    println!("   tracking: {per_frame:.0} ms per frame");
+    super::model::write_picture(
+        &model,
+        &tracked[0].pose,
+        &shape,
+        &out.join("synthetic_fit_0.png"),
+        600,
+    )?;
     Ok(())
 }

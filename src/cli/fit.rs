@@ -6,7 +6,6 @@ use anyhow::Context;
 use clap::{Args as ClapArgs, ValueEnum};
 use softcap::fit::{FitOptions, Frame, SequenceLayout, fit};
 use softcap::io::{ply, pose as pose_io};
-use softcap::model::Model;
 use softcap::observation::PointCloud;
 use softcap::pose::Pose;
 use softcap::skeleton::Axis;
@@ -65,7 +64,10 @@ pub fn run(args: FitArgs) -> anyhow::Result<()> {
     }
     let (start, shape) = match &args.init {
         Some(p) => pose_io::read_pose(p, &model)?,
-        None => (standing_at_median(&model, &cloud), model.neutral_shape()),
+        None => (
+            softcap::pipeline::standing_at_median(&model, &cloud),
+            model.neutral_shape(),
+        ),
     };
     let mut free: Vec<usize> = match &args.preset {
         Some(name) => model
@@ -116,24 +118,4 @@ pub fn run(args: FitArgs) -> anyhow::Result<()> {
         Some(why) => anyhow::bail!("the fit failed: {why}"),
         None => Ok(()),
     }
-}
-
-/// The rest pose moved so that the model's rest centroid sits on the cloud's
-/// per-axis median.
-fn standing_at_median(model: &Model, cloud: &PointCloud) -> Pose {
-    let median = |k: usize| {
-        let mut v: Vec<f64> = cloud.points().iter().map(|p| p[k]).collect();
-        v.sort_by(f64::total_cmp);
-        v[v.len() / 2]
-    };
-    let target = nalgebra::Vector3::new(median(0), median(1), median(2));
-    let mut pose = model.rest_pose();
-    let posed = softcap::field::PosedModel::new(model, &pose, &model.neutral_shape());
-    let n = model.segments().len() as f64;
-    let centre: nalgebra::Vector3<f64> = (0..model.segments().len())
-        .map(|s| posed.segment_frame(s).1)
-        .sum::<nalgebra::Vector3<f64>>()
-        / n;
-    pose.translation += target - centre;
-    pose
 }
