@@ -1,89 +1,98 @@
-//! Synthetic recovery experiment (development aid).
+//! Per-DOF accuracy of the pose fit on synthetic data, and which DOFs the data cannot
+//! determine. `TRIALS` random bodies (4,000 skin points, 5 mm noise, 10 % outliers),
+//! each fitted from a start 10° per joint and 2 cm away; for every DOF: the RMS error
+//! over the trials that reached the optimum and the median marginal standard deviation
+//! at the optimum (the spread the data leave it). A DOF is *determined* when that
+//! spread is below 0.5°.
+//!
+//! `cargo run --release --example recovery [TRIALS]`
+
 use rand::{SeedableRng, rngs::StdRng};
 use softcap::field::PosedModel;
-use softcap::fit::{FitOptions, FitProblem, Frame, SequenceLayout, fit};
+use softcap::fit::{FitOptions, FitProblem, Frame, Residual, SequenceLayout, fit};
 use softcap::model::Model;
-use softcap::observation::PointCloud;
-use softcap::synthetic::*;
-use std::time::Instant;
+use softcap::observation::{FieldMode, PointCloud};
+use softcap::synthetic::{noisy_cloud, perturb_pose, random_pose};
 
 fn main() {
+    let trials: u64 = std::env::args()
+        .nth(1)
+        .and_then(|a| a.parse().ok())
+        .unwrap_or(10);
     let model = Model::human();
     let layout = model.layout();
-    let args: Vec<f64> = std::env::args()
-        .skip(1)
-        .map(|a| a.parse().unwrap())
-        .collect();
-    let max_deg = *args.first().unwrap_or(&20.0);
-    let shift = *args.get(1).unwrap_or(&0.05);
-    let trials = *args.get(2).unwrap_or(&5.0) as u64;
+    let seq = SequenceLayout::new(&model, 1);
+    let free = seq.in_every_frame(&(0..layout.pose_len()).collect::<Vec<_>>());
+    let n = layout.n_angles();
+    let mut sq = vec![0.0; n];
+    let mut stds: Vec<Vec<f64>> = vec![Vec::new(); n];
+    let (mut reached, mut root_sq, mut determined_sq, mut determined_n) = (0, 0.0, 0.0, 0);
     for seed in 0..trials {
         let mut rng = StdRng::seed_from_u64(seed);
         let truth = random_pose(&model, &mut rng, 0.7, 0.0);
         let shape = model.neutral_shape();
         let posed = PosedModel::new(&model, &truth, &shape);
-        let (pts, _) = noisy_cloud(&posed, 4000, 0.005, 0.1, 0.1, &mut rng);
-        let cloud = PointCloud::new(pts, "synthetic").unwrap();
+        let cloud = PointCloud::new(
+            noisy_cloud(&posed, 4000, 0.005, 0.1, 0.1, &mut rng).0,
+            "synthetic",
+        )
+        .unwrap();
         let frames = [Frame {
             observations: vec![&cloud],
         }];
-        let start = perturb_pose(&model, &truth, &mut rng, max_deg.to_radians(), shift);
-        let seq = SequenceLayout::new(&model, 1);
-        let init = seq.assemble(&[start.to_params(&shape)]);
+        let start = perturb_pose(&model, &truth, &mut rng, 10f64.to_radians(), 0.02);
         let truth_params = seq.assemble(&[truth.to_params(&shape)]);
-        let free: Vec<usize> = seq.in_every_frame(&(0..layout.pose_len()).collect::<Vec<_>>());
-        let t = Instant::now();
-        let result = fit(&model, &frames, &init, &free, &FitOptions::default());
-        let el = t.elapsed();
-        let mut problem = FitProblem::new(
+        let result = fit(
             &model,
             &frames,
-            softcap::fit::Residual::Field,
-            None,
-            softcap::observation::FieldMode::Max,
-            true,
+            &seq.assemble(&[start.to_params(&shape)]),
+            &free,
+            &FitOptions::default(),
         );
+        let mut problem =
+            FitProblem::new(&model, &frames, Residual::Field, None, FieldMode::Max, true);
         problem.set_weights(result.weights.clone());
-        let c_fit = problem.objective(&result.params);
-        let c_true = problem.objective(&truth_params);
+        let ratio = problem.objective(&result.params) / problem.objective(&truth_params);
+        if ratio > 1.01 {
+            println!("trial {seed}: did not reach the optimum (cost ratio {ratio:.3})");
+            continue;
+        }
+        reached += 1;
         let std = problem.marginal_std(&result.params, &free);
-        let mut sq = 0.0;
-        let mut n = 0;
-        let mut undetermined = vec![];
-        for k in 0..layout.n_angles() {
-            let gi = seq.global(0, layout.angle(k));
-            let e = (result.params[gi] - truth_params[gi]).to_degrees();
-            let s = std[free.iter().position(|&f| f == gi).unwrap()].to_degrees();
+        for k in 0..n {
+            let g = seq.global(0, layout.angle(k));
+            let e = (result.params[g] - truth_params[g]).to_degrees();
+            let s = std[free.iter().position(|&f| f == g).unwrap_or(0)].to_degrees();
+            sq[k] += e * e;
+            stds[k].push(s);
             if s < 0.5 {
-                sq += e * e;
-                n += 1;
-            } else {
-                undetermined.push(format!(
-                    "{}({:.1}°,err {:.1}°)",
-                    layout.names()[layout.angle(k)],
-                    s,
-                    e
-                ));
+                determined_sq += e * e;
+                determined_n += 1;
             }
         }
-        let root = (0..3)
+        root_sq += (0..3)
             .map(|k| (result.params[seq.global(0, k)] - truth_params[seq.global(0, k)]).powi(2))
-            .sum::<f64>()
-            .sqrt();
+            .sum::<f64>();
+    }
+    println!("{reached}/{trials} trials reached the optimum");
+    println!(
+        "root position RMS error {:.2} mm; angle RMS error over determined DOFs {:.2}° ({:.1} determined DOFs per trial)",
+        (root_sq / reached as f64).sqrt() * 1e3,
+        (determined_sq / determined_n.max(1) as f64).sqrt(),
+        determined_n as f64 / reached as f64
+    );
+    println!("| DOF | RMS error | median marginal std | determined |");
+    println!("|---|---|---|---|");
+    for k in 0..n {
+        let mut s = stds[k].clone();
+        s.sort_by(f64::total_cmp);
+        let median = s.get(s.len() / 2).copied().unwrap_or(f64::NAN);
         println!(
-            "seed {seed}: cost ratio {:.4}, angle RMS {:.2}° over {n}, root {:.1} mm, {} iters {:?}, {:.0} ms, inliers {:.2}, undetermined {:?}",
-            c_fit / c_true,
-            (sq / n as f64).sqrt(),
-            root * 1e3,
-            result.iterations(),
-            result
-                .stages
-                .iter()
-                .map(|s| (s.1.iterations, s.1.termination))
-                .collect::<Vec<_>>(),
-            el.as_secs_f64() * 1e3,
-            result.inlier_fraction[0],
-            undetermined
+            "| {} | {:.2}° | {:.2}° | {} |",
+            layout.names()[layout.angle(k)],
+            (sq[k] / reached as f64).sqrt(),
+            median,
+            if median < 0.5 { "yes" } else { "no" }
         );
     }
 }
