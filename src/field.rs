@@ -42,6 +42,12 @@ pub struct FieldSample {
 }
 
 impl FieldSample {
+    /// No segment near: `F = 0`.
+    pub const OUTSIDE: FieldSample = FieldSample {
+        value: 0.0,
+        segment: None,
+    };
+
     /// The point residual `F − L` of Eq. 5.
     pub fn residual(&self) -> f64 {
         self.value - LEVEL
@@ -304,10 +310,7 @@ impl<'m> PosedModel<'m> {
 
     /// `F(x) = max_s F_s(x)` and the segment attaining it.
     pub fn field(&self, x: &Point3<f64>) -> FieldSample {
-        let mut best = FieldSample {
-            value: 0.0,
-            segment: None,
-        };
+        let mut best = FieldSample::OUTSIDE;
         for s in 0..self.segments.len() {
             if let Some(y) = self.to_segment(s, &x.coords) {
                 let v = self.segment_field_local(s, &y);
@@ -353,13 +356,7 @@ impl<'m> PosedModel<'m> {
                 },
                 self.world_gradient(s, &local),
             ),
-            None => (
-                FieldSample {
-                    value: 0.0,
-                    segment: None,
-                },
-                Vector3::zeros(),
-            ),
+            None => (FieldSample::OUTSIDE, Vector3::zeros()),
         }
     }
 
@@ -387,10 +384,7 @@ impl<'m> PosedModel<'m> {
                     segment: Some(s),
                 }
             }
-            None => FieldSample {
-                value: 0.0,
-                segment: None,
-            },
+            None => FieldSample::OUTSIDE,
         }
     }
 
@@ -513,10 +507,7 @@ impl<'m> PosedModel<'m> {
                     segment: Some(s),
                 }
             }
-            None => FieldSample {
-                value: 0.0,
-                segment: None,
-            },
+            None => FieldSample::OUTSIDE,
         }
     }
 
@@ -535,13 +526,7 @@ impl<'m> PosedModel<'m> {
             points.len() * n,
             "rows must be points × parameters"
         );
-        let mut samples = vec![
-            FieldSample {
-                value: 0.0,
-                segment: None
-            };
-            points.len()
-        ];
+        let mut samples = vec![FieldSample::OUTSIDE; points.len()];
         const CHUNK: usize = 64;
         if parallel {
             rows.par_chunks_mut(CHUNK * n)

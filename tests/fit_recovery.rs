@@ -283,3 +283,40 @@ fn empty_and_all_nan_clouds_are_errors() {
     let c = PointCloud::new(vec![nan, nalgebra::Point3::origin()], "some.ply").unwrap();
     assert_eq!((c.points().len(), c.dropped), (1, 1));
 }
+
+#[test]
+fn fits_are_deterministic_and_independent_of_the_thread_count() {
+    let model = Model::human();
+    let shape = model.neutral_shape();
+    let mut rng = StdRng::seed_from_u64(17);
+    let truth = random_pose(&model, &mut rng, 0.5, 0.0);
+    let posed = PosedModel::new(&model, &truth, &shape);
+    let cloud = PointCloud::new(
+        noisy_cloud(&posed, 2000, 0.005, 0.1, 0.1, &mut rng).0,
+        "synthetic",
+    )
+    .unwrap();
+    let frames = [Frame {
+        observations: vec![&cloud],
+    }];
+    let seq = SequenceLayout::new(&model, 1);
+    let start = perturb_pose(&model, &truth, &mut rng, 0.1, 0.02);
+    let init = seq.assemble(&[start.to_params(&shape)]);
+    let free = seq.in_every_frame(&(0..model.layout().pose_len()).collect::<Vec<_>>());
+    let run = |parallel: bool| {
+        fit(
+            &model,
+            &frames,
+            &init,
+            &free,
+            &FitOptions {
+                parallel,
+                ..FitOptions::default()
+            },
+        )
+        .params
+    };
+    let a = run(true);
+    assert_eq!(a, run(true));
+    assert_eq!(a, run(false));
+}
