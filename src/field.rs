@@ -488,6 +488,38 @@ impl<'m> PosedModel<'m> {
         total
     }
 
+    /// The sparse Jacobian row of `F_s` for a chosen segment, in the order of
+    /// [`PosedModel::segment_columns`]; returns `F_s(x)` (0 and an empty row outside the
+    /// segment's bound).
+    pub fn segment_sparse_row(&self, s: usize, x: &Point3<f64>, values: &mut Vec<f64>) -> f64 {
+        values.clear();
+        match self.to_segment(s, &x.coords) {
+            Some(y) => {
+                let local = self.local_with_gradient(s, &y);
+                values.resize(self.segments[s].columns.len(), 0.0);
+                self.fill_slots(s, &x.coords, &local, |slot, v| values[slot] += v);
+                local.value
+            }
+            None => 0.0,
+        }
+    }
+
+    /// The world bounding sphere of segment `s` (centre, radius); `None` if empty.
+    pub fn segment_sphere(&self, s: usize) -> Option<(Point3<f64>, f64)> {
+        let seg = &self.segments[s];
+        (!seg.empty).then(|| (Point3::from(seg.centre), seg.radius2.sqrt()))
+    }
+
+    /// The smallest metaball semi-axis of segment `s` after shape scaling (m): the scale
+    /// on which its field varies.
+    pub fn segment_min_radius(&self, s: usize) -> f64 {
+        let scale = &self.segments[s].scale;
+        self.model.primitives()[self.model.segments()[s].primitives.clone()]
+            .iter()
+            .map(|m| m.radii.component_mul(scale).min())
+            .fold(f64::INFINITY, f64::min)
+    }
+
     /// The parameters `F_s` can depend on (indices of the layout), in slot order.
     pub fn segment_columns(&self, s: usize) -> &[usize] {
         &self.columns[self.segments[s].columns.clone()]

@@ -7,7 +7,11 @@
 //! turns them into residuals, weights each type by Eq. 6 and solves. New types plug in
 //! by implementing [`ObservationSet`]; the solver does not change.
 
+mod rays;
+
 use nalgebra::Point3;
+
+pub use rays::{Ray, RayPeak, RaySet};
 
 use crate::field::PosedModel;
 
@@ -87,6 +91,8 @@ pub enum ObservationError {
     Empty { source_name: String },
     #[error("{source_name}: none of the {count} points is finite")]
     NoFinitePoints { source_name: String, count: usize },
+    #[error("{source_name}: no rays")]
+    NoRays { source_name: String },
     #[error("{source_name}: λ = {lambda} is not in (0, 1]")]
     BadLambda { source_name: String, lambda: f64 },
 }
