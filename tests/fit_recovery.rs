@@ -221,6 +221,23 @@ fn tracking_follows_a_moving_body() {
         |k, _| seen.push(k),
     );
     assert_eq!(seen, vec![0, 1, 2, 3, 4]);
+    let predicted = track(
+        &model,
+        &shape,
+        &frames,
+        &poses[0],
+        &TrackOptions {
+            constant_velocity: true,
+            ..TrackOptions::default()
+        },
+        |_, _| {},
+    );
+    for (k, (t, truth)) in predicted.iter().zip(&poses).enumerate() {
+        assert!(
+            (t.pose.translation - truth.translation).norm() < 0.005,
+            "constant velocity, frame {k}"
+        );
+    }
     for (k, (t, truth)) in tracked.iter().zip(&poses).enumerate() {
         assert!(t.fit.failure.is_none(), "frame {k}: {:?}", t.fit.failure);
         assert!(
