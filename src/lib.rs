@@ -10,6 +10,7 @@
 //! z forward; extrinsics map world → camera).
 
 pub mod check;
+pub mod contour;
 pub mod field;
 pub mod fit;
 pub mod io;

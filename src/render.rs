@@ -171,6 +171,47 @@ fn rasterise(
     }
 }
 
+/// The silhouette of a mesh seen through a projection (`project` maps a world point to
+/// pixel coordinates, column and row with integer values at pixel centres, or `None`
+/// behind the camera): 255 where any triangle covers the pixel centre, 0 elsewhere.
+pub fn silhouette(
+    mesh: &TriMesh,
+    width: u32,
+    height: u32,
+    project: impl Fn(&Point3<f64>) -> Option<nalgebra::Point2<f64>>,
+) -> image::GrayImage {
+    let mut img = image::GrayImage::new(width, height);
+    let pixels: Vec<Option<nalgebra::Point2<f64>>> = mesh.vertices.iter().map(&project).collect();
+    for t in &mesh.triangles {
+        let [Some(a), Some(b), Some(c)] = t.map(|i| pixels[i as usize]) else {
+            continue;
+        };
+        let [a, b, c] = [a, b, c].map(|p| Vector3::new(p.x, p.y, 0.0));
+        let area = edge(&a, &b, &c);
+        if area.abs() < 1e-12 {
+            continue;
+        }
+        let xmin = a.x.min(b.x).min(c.x).floor().max(0.0) as i64;
+        let xmax = a.x.max(b.x).max(c.x).ceil().min(width as f64 - 1.0) as i64;
+        let ymin = a.y.min(b.y).min(c.y).floor().max(0.0) as i64;
+        let ymax = a.y.max(b.y).max(c.y).ceil().min(height as f64 - 1.0) as i64;
+        for py in ymin..=ymax {
+            for px in xmin..=xmax {
+                let p = Vector3::new(px as f64, py as f64, 0.0);
+                let (w0, w1, w2) = (
+                    edge(&b, &c, &p) / area,
+                    edge(&c, &a, &p) / area,
+                    edge(&a, &b, &p) / area,
+                );
+                if w0 >= 0.0 && w1 >= 0.0 && w2 >= 0.0 {
+                    img.put_pixel(px as u32, py as u32, image::Luma([255]));
+                }
+            }
+        }
+    }
+    img
+}
+
 fn edge(a: &Vector3<f64>, b: &Vector3<f64>, p: &Vector3<f64>) -> f64 {
     (b.x - a.x) * (p.y - a.y) - (b.y - a.y) * (p.x - a.x)
 }

@@ -1,0 +1,223 @@
+//! Silhouette contours from foreground masks (paper §5.2, DESIGN.md §4).
+//!
+//! A mask pixel is foreground when its value is at least half the maximum (masks are
+//! 0/255). The *outer* contour is the set of foreground pixels 4-adjacent to background
+//! that is connected to the image border, so holes inside the silhouette (between an arm
+//! and the body) are contours too only when they open to the outside; closed holes are
+//! not. Contours are thinned to at most one pixel per `spacing × spacing` cell, in raster
+//! order, so that the result is deterministic. Pixel coordinates are OpenCV's: (column,
+//! row), integer at pixel centres.
+//!
+//! Hand-written: it is a breadth-first fill and a neighbour test, which no image crate
+//! offers in this form (imageproc's contour tracing returns every border, holes
+//! included, and would still need the fill to tell them apart).
+
+use image::GrayImage;
+use nalgebra::Point2;
+
+/// Options of contour extraction.
+#[derive(Debug, Clone)]
+pub struct ContourOptions {
+    /// Keep at most one contour pixel per cell of this many pixels. Default 4.
+    pub spacing: u32,
+    /// Background samples: pixels at most this far (pixels) outside the silhouette,
+    /// thinned like the contour. Default 6.
+    pub background_band: u32,
+}
+
+impl Default for ContourOptions {
+    fn default() -> Self {
+        ContourOptions {
+            spacing: 4,
+            background_band: 6,
+        }
+    }
+}
+
+/// Foreground test of a mask pixel.
+fn is_fg(mask: &GrayImage, x: u32, y: u32) -> bool {
+    mask.get_pixel(x, y)[0] >= 128
+}
+
+/// Background pixels connected to the border (4-connectivity), as a flat bitmap.
+fn outside(mask: &GrayImage) -> Vec<bool> {
+    let (w, h) = mask.dimensions();
+    let mut out = vec![false; (w * h) as usize];
+    let mut queue = std::collections::VecDeque::new();
+    let push = |x: u32,
+                y: u32,
+                out: &mut Vec<bool>,
+                queue: &mut std::collections::VecDeque<(u32, u32)>| {
+        let i = (y * w + x) as usize;
+        if !out[i] && !is_fg(mask, x, y) {
+            out[i] = true;
+            queue.push_back((x, y));
+        }
+    };
+    for x in 0..w {
+        push(x, 0, &mut out, &mut queue);
+        push(x, h - 1, &mut out, &mut queue);
+    }
+    for y in 0..h {
+        push(0, y, &mut out, &mut queue);
+        push(w - 1, y, &mut out, &mut queue);
+    }
+    while let Some((x, y)) = queue.pop_front() {
+        if x > 0 {
+            push(x - 1, y, &mut out, &mut queue);
+        }
+        if x + 1 < w {
+            push(x + 1, y, &mut out, &mut queue);
+        }
+        if y > 0 {
+            push(x, y - 1, &mut out, &mut queue);
+        }
+        if y + 1 < h {
+            push(x, y + 1, &mut out, &mut queue);
+        }
+    }
+    out
+}
+
+/// Keeps the first pixel of each `spacing`-cell, in raster order.
+fn thin(pixels: Vec<(u32, u32)>, spacing: u32, w: u32) -> Vec<Point2<f64>> {
+    let spacing = spacing.max(1);
+    let cells_w = w.div_ceil(spacing);
+    let mut taken = std::collections::HashSet::new();
+    pixels
+        .into_iter()
+        .filter(|&(x, y)| taken.insert((y / spacing) * cells_w + x / spacing))
+        .map(|(x, y)| Point2::new(x as f64, y as f64))
+        .collect()
+}
+
+/// Outer-contour pixels of a mask, thinned.
+pub fn outer_contour(mask: &GrayImage, options: &ContourOptions) -> Vec<Point2<f64>> {
+    let (w, h) = mask.dimensions();
+    if w == 0 || h == 0 {
+        return Vec::new();
+    }
+    let out = outside(mask);
+    let mut pixels = Vec::new();
+    for y in 0..h {
+        for x in 0..w {
+            if !is_fg(mask, x, y) {
+                continue;
+            }
+            let touches = |dx: i64, dy: i64| {
+                let (nx, ny) = (x as i64 + dx, y as i64 + dy);
+                nx < 0
+                    || ny < 0
+                    || nx >= w as i64
+                    || ny >= h as i64
+                    || out[(ny as u32 * w + nx as u32) as usize]
+            };
+            if touches(-1, 0) || touches(1, 0) || touches(0, -1) || touches(0, 1) {
+                pixels.push((x, y));
+            }
+        }
+    }
+    thin(pixels, options.spacing, w)
+}
+
+/// Background pixels within `background_band` pixels (Chebyshev distance) of the
+/// silhouette, thinned: lines of sight that must miss the body.
+pub fn background_band(mask: &GrayImage, options: &ContourOptions) -> Vec<Point2<f64>> {
+    let (w, h) = mask.dimensions();
+    let band = options.background_band as i64;
+    // Distance to the nearest foreground pixel, by two 1-D passes of a max filter.
+    let fg: Vec<bool> = (0..h)
+        .flat_map(|y| (0..w).map(move |x| (x, y)))
+        .map(|(x, y)| is_fg(mask, x, y))
+        .collect();
+    let mut rows = vec![false; fg.len()];
+    for y in 0..h as i64 {
+        for x in 0..w as i64 {
+            let lo = (x - band).max(0);
+            let hi = (x + band).min(w as i64 - 1);
+            rows[(y * w as i64 + x) as usize] = (lo..=hi).any(|k| fg[(y * w as i64 + k) as usize]);
+        }
+    }
+    let mut pixels = Vec::new();
+    for y in 0..h as i64 {
+        for x in 0..w as i64 {
+            if fg[(y * w as i64 + x) as usize] {
+                continue;
+            }
+            let lo = (y - band).max(0);
+            let hi = (y + band).min(h as i64 - 1);
+            if (lo..=hi).any(|k| rows[(k * w as i64 + x) as usize]) {
+                pixels.push((x as u32, y as u32));
+            }
+        }
+    }
+    thin(pixels, options.spacing, w)
+}
+
+/// Intersection over union of two masks of the same size (foreground ≥ 128).
+pub fn iou(a: &GrayImage, b: &GrayImage) -> f64 {
+    let (mut inter, mut union) = (0usize, 0usize);
+    for (pa, pb) in a.pixels().zip(b.pixels()) {
+        let (fa, fb) = (pa[0] >= 128, pb[0] >= 128);
+        inter += (fa && fb) as usize;
+        union += (fa || fb) as usize;
+    }
+    if union == 0 {
+        1.0
+    } else {
+        inter as f64 / union as f64
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use image::Luma;
+
+    /// A ring: a filled disc of radius 20 with a closed hole of radius 6, centred.
+    fn ring() -> GrayImage {
+        GrayImage::from_fn(64, 64, |x, y| {
+            let r2 = (x as f64 - 32.0).powi(2) + (y as f64 - 32.0).powi(2);
+            Luma([if r2 <= 400.0 && r2 > 36.0 { 255 } else { 0 }])
+        })
+    }
+
+    #[test]
+    fn outer_contour_follows_the_outside_and_skips_closed_holes() {
+        let c = outer_contour(
+            &ring(),
+            &ContourOptions {
+                spacing: 1,
+                ..Default::default()
+            },
+        );
+        assert!(!c.is_empty());
+        for p in &c {
+            let r = ((p.x - 32.0).powi(2) + (p.y - 32.0).powi(2)).sqrt();
+            assert!((r - 20.0).abs() < 1.5, "contour pixel at radius {r}");
+        }
+        // About the circumference of the outer circle in 4-connected pixels.
+        assert!(c.len() > 100 && c.len() < 180, "{}", c.len());
+        let thinned = outer_contour(&ring(), &ContourOptions::default());
+        assert!(thinned.len() < c.len() / 2);
+    }
+
+    #[test]
+    fn background_band_lies_just_outside() {
+        let b = background_band(
+            &ring(),
+            &ContourOptions {
+                spacing: 1,
+                background_band: 3,
+            },
+        );
+        for p in &b {
+            let r = ((p.x - 32.0).powi(2) + (p.y - 32.0).powi(2)).sqrt();
+            assert!(
+                r <= 6.0 || (r > 20.0 && r < 20.0 + 3.0 * 1.5),
+                "background pixel at radius {r}"
+            );
+        }
+        assert!(iou(&ring(), &ring()) == 1.0);
+    }
+}
