@@ -9,4 +9,8 @@
 //! and rest orientations in degrees. Camera conventions are OpenCV's (x right, y down,
 //! z forward; extrinsics map world → camera).
 
+pub mod calib;
+pub mod camera;
+pub mod capture;
 pub mod io;
+pub mod stereo;

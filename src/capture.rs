@@ -1,0 +1,253 @@
+//! Reading a capture directory (DESIGN.md §6), the layout of EasyMocap / ZJU-MoCap:
+//!
+//! ```text
+//! <capture>/intri.yml, extri.yml          cameras
+//! <capture>/images/<cam>/<frame>.jpg|png  synchronized frames, same names across cameras
+//! <capture>/masks/<cam>/<frame>.png       optional foreground masks (non-zero = body)
+//! <capture>/clouds/<frame>.ply            optional 3-D points, world frame, metres
+//! ```
+//!
+//! Opening a capture reads the calibration and lists the frames (checking that every
+//! camera has every frame); images are decoded only when a frame is loaded, so a long
+//! sequence costs nothing until it is used.
+
+use std::path::{Path, PathBuf};
+
+use image::{GrayImage, RgbImage};
+use nalgebra::Point3;
+
+use crate::calib::{CalibError, Calibration, read_calibration};
+use crate::io::IoError;
+use crate::io::ply::read_points;
+
+const IMAGE_EXTENSIONS: [&str; 3] = ["jpg", "jpeg", "png"];
+
+/// A capture directory could not be read; every variant names the file or folder.
+#[derive(Debug, thiserror::Error)]
+pub enum CaptureError {
+    #[error(transparent)]
+    Calib(#[from] CalibError),
+    #[error(transparent)]
+    Io(#[from] IoError),
+    /// `images/<cam>/` does not exist for a calibrated camera.
+    #[error("{path}: no image folder for camera `{camera}`")]
+    MissingCamera { path: PathBuf, camera: String },
+    /// A camera lacks a frame that the first camera has (or has an extra one).
+    #[error("{path}: camera `{camera}` has no frame `{frame}` (present for camera `{reference}`)")]
+    MissingFrame {
+        path: PathBuf,
+        camera: String,
+        frame: String,
+        reference: String,
+    },
+    /// The requested frame is not in the capture.
+    #[error("{path}: no frame `{frame}` in this capture")]
+    UnknownFrame { path: PathBuf, frame: String },
+    /// The capture has no frames.
+    #[error("{path}: no images found")]
+    NoFrames { path: PathBuf },
+    /// An image could not be decoded.
+    #[error("{path}: unreadable image: {message}")]
+    Unreadable { path: PathBuf, message: String },
+    /// An image or mask does not have the size of the camera's other images.
+    #[error("{path}: image of camera `{camera}` is {got:?} pixels, expected {expected:?}")]
+    ImageSize {
+        path: PathBuf,
+        camera: String,
+        expected: (u32, u32),
+        got: (u32, u32),
+    },
+}
+
+/// An opened capture: calibration and frame list; images load on demand.
+#[derive(Debug, Clone)]
+pub struct Capture {
+    root: PathBuf,
+    calibration: Calibration,
+    /// Frame names (file stems), sorted.
+    frames: Vec<String>,
+    /// Per camera, per frame: the image file name (extensions may differ).
+    files: Vec<Vec<String>>,
+    has_masks: bool,
+}
+
+/// The images of one frame, one per camera in calibration order.
+#[derive(Debug, Clone)]
+pub struct Frame {
+    pub name: String,
+    pub images: Vec<RgbImage>,
+    /// Foreground masks (non-zero = body) when the capture has `masks/`.
+    pub masks: Option<Vec<GrayImage>>,
+}
+
+fn list_images(dir: &Path) -> Result<Vec<(String, String)>, IoError> {
+    let mut out = Vec::new();
+    let entries = std::fs::read_dir(dir).map_err(|e| IoError::os(dir, e))?;
+    for entry in entries {
+        let entry = entry.map_err(|e| IoError::os(dir, e))?;
+        let path = entry.path();
+        let ext = path
+            .extension()
+            .and_then(|e| e.to_str())
+            .map(str::to_ascii_lowercase);
+        if ext.is_some_and(|e| IMAGE_EXTENSIONS.contains(&e.as_str()))
+            && let (Some(stem), Some(file)) = (
+                path.file_stem().and_then(|s| s.to_str()),
+                path.file_name().and_then(|s| s.to_str()),
+            )
+        {
+            out.push((stem.to_string(), file.to_string()));
+        }
+    }
+    out.sort();
+    Ok(out)
+}
+
+fn decode(path: &Path) -> Result<image::DynamicImage, CaptureError> {
+    image::ImageReader::open(path)
+        .map_err(|e| IoError::os(path, e))?
+        .with_guessed_format()
+        .map_err(|e| IoError::os(path, e))?
+        .decode()
+        .map_err(|e| CaptureError::Unreadable {
+            path: path.to_path_buf(),
+            message: e.to_string(),
+        })
+}
+
+impl Capture {
+    /// Opens `<root>`: reads the calibration and lists the frames of every camera.
+    pub fn open(root: &Path) -> Result<Self, CaptureError> {
+        let calibration = read_calibration(&root.join("intri.yml"), &root.join("extri.yml"))?;
+        let mut frames: Option<Vec<String>> = None;
+        let mut files = Vec::new();
+        for name in &calibration.names {
+            let dir = root.join("images").join(name);
+            if !dir.is_dir() {
+                return Err(CaptureError::MissingCamera {
+                    path: dir,
+                    camera: name.clone(),
+                });
+            }
+            let listed = list_images(&dir)?;
+            let stems: Vec<String> = listed.iter().map(|(s, _)| s.clone()).collect();
+            match &frames {
+                None => frames = Some(stems),
+                Some(reference) => {
+                    let first = &calibration.names[0];
+                    if let Some(f) = reference.iter().find(|f| !stems.contains(f)) {
+                        return Err(CaptureError::MissingFrame {
+                            path: dir,
+                            camera: name.clone(),
+                            frame: f.clone(),
+                            reference: first.clone(),
+                        });
+                    }
+                    if let Some(f) = stems.iter().find(|f| !reference.contains(f)) {
+                        return Err(CaptureError::MissingFrame {
+                            path: root.join("images").join(first),
+                            camera: first.clone(),
+                            frame: f.clone(),
+                            reference: name.clone(),
+                        });
+                    }
+                }
+            }
+            files.push(listed.into_iter().map(|(_, f)| f).collect());
+        }
+        let frames = frames.unwrap_or_default();
+        if frames.is_empty() {
+            return Err(CaptureError::NoFrames {
+                path: root.join("images"),
+            });
+        }
+        let has_masks = root.join("masks").is_dir();
+        Ok(Capture {
+            root: root.to_path_buf(),
+            calibration,
+            frames,
+            files,
+            has_masks,
+        })
+    }
+
+    /// The capture folder.
+    pub fn root(&self) -> &Path {
+        &self.root
+    }
+    /// Cameras, in the order of `intri.yml`.
+    pub fn calibration(&self) -> &Calibration {
+        &self.calibration
+    }
+    /// Frame names, sorted.
+    pub fn frames(&self) -> &[String] {
+        &self.frames
+    }
+    /// Whether the capture has a `masks/` folder.
+    pub fn has_masks(&self) -> bool {
+        self.has_masks
+    }
+
+    fn frame_index(&self, frame: &str) -> Result<usize, CaptureError> {
+        self.frames
+            .iter()
+            .position(|f| f == frame)
+            .ok_or_else(|| CaptureError::UnknownFrame {
+                path: self.root.clone(),
+                frame: frame.to_string(),
+            })
+    }
+
+    /// Decodes the images (and masks, when present) of `frame`, in calibration order.
+    /// A mask must have the size of its image.
+    pub fn load_frame(&self, frame: &str) -> Result<Frame, CaptureError> {
+        let index = self.frame_index(frame)?;
+        let mut images = Vec::with_capacity(self.files.len());
+        let mut masks = self.has_masks.then(Vec::new);
+        for (cam, files) in self.calibration.names.iter().zip(&self.files) {
+            let path = self.root.join("images").join(cam).join(&files[index]);
+            let image = decode(&path)?.to_rgb8();
+            if let Some(masks) = masks.as_mut() {
+                let mpath = self
+                    .root
+                    .join("masks")
+                    .join(cam)
+                    .join(format!("{frame}.png"));
+                if !mpath.is_file() {
+                    return Err(CaptureError::MissingFrame {
+                        path: mpath.parent().map(Path::to_path_buf).unwrap_or_default(),
+                        camera: cam.clone(),
+                        frame: frame.to_string(),
+                        reference: "images".into(),
+                    });
+                }
+                let mask = decode(&mpath)?.to_luma8();
+                if mask.dimensions() != image.dimensions() {
+                    return Err(CaptureError::ImageSize {
+                        path: mpath,
+                        camera: cam.clone(),
+                        expected: image.dimensions(),
+                        got: mask.dimensions(),
+                    });
+                }
+                masks.push(mask);
+            }
+            images.push(image);
+        }
+        Ok(Frame {
+            name: frame.to_string(),
+            images,
+            masks,
+        })
+    }
+
+    /// The point cloud `clouds/<frame>.ply`, if the capture has one for this frame.
+    pub fn cloud(&self, frame: &str) -> Result<Option<Vec<Point3<f64>>>, CaptureError> {
+        self.frame_index(frame)?;
+        let path = self.root.join("clouds").join(format!("{frame}.ply"));
+        if !path.is_file() {
+            return Ok(None);
+        }
+        Ok(Some(read_points(&path)?))
+    }
+}
