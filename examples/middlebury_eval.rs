@@ -12,7 +12,8 @@
 //! 1 px (a left–right GT check); otherwise every pixel with known left GT. The disparity
 //! search range is [0, N) with N the GT maximum rounded up to a multiple of 16 (what
 //! OpenCV's `numDisparities` needs, so `bench/stereo_opencv.py` uses the same N).
-//! With `--out DIR` each disparity map is written as `DIR/<pair>.pfm` and the pair list,
+//! `--window-radius R`, `--min-ncc V`, `--uniqueness U`, `--min-texture T` and
+//! `--speckle-size S` override the matcher's defaults. With `--out DIR` each disparity map is written as `DIR/<pair>.pfm` and the pair list,
 //! ranges and timings as `DIR/softcap.json` (read by `bench/stereo_opencv.py`).
 
 use std::path::{Path, PathBuf};
@@ -180,7 +181,7 @@ fn non_occluded(gt_l: &FloatMap, gt_r: Option<&FloatMap>) -> Vec<bool> {
             if xr < -0.5 {
                 return false;
             }
-            let j = (i / w) * w + (xr.round() as usize).min(w - 1);
+            let j = (i / w) * w + ((xr + 0.5).floor() as usize).min(w - 1);
             let dr = gr.data[j];
             !dr.is_nan() && (dr - d).abs() <= 1.0
         })

@@ -32,6 +32,8 @@ const GREY_OFFSET: f32 = 128.0;
 const BAND_ROWS: usize = 24;
 /// NCC value meaning "not evaluated".
 const NO_SCORE: f32 = -2.0;
+/// Largest window radius for which all window sums stay exact in `f32`.
+const MAX_RADIUS: usize = 7;
 
 /// Tunables of [`match_rectified`].
 #[derive(Debug, Clone, PartialEq)]
@@ -56,6 +58,10 @@ pub struct MatchOptions {
     pub speckle_range: f32,
     /// Parabola sub-pixel refinement. Default true.
     pub subpixel: bool,
+    /// Uniqueness margin u: a winner with cost c = 1 − NCC is rejected when another
+    /// disparity (not adjacent to it) costs less than c (1 + u). Default 0.15 (OpenCV's
+    /// `uniquenessRatio` 15); 0 disables.
+    pub uniqueness: f32,
 }
 
 impl Default for MatchOptions {
@@ -70,6 +76,7 @@ impl Default for MatchOptions {
             speckle_size: 100,
             speckle_range: 1.0,
             subpixel: true,
+            uniqueness: 0.15,
         }
     }
 }
@@ -141,14 +148,6 @@ fn window_stats(img: &[f32], w: usize, h: usize, r: usize, min_std: f32) -> (Vec
     (sum, inv)
 }
 
-/// Result of the winner-take-all of one view for one row.
-struct RowWinners {
-    /// Left view: best disparity index (or usize::MAX) and its NCC, per x.
-    left: Vec<(usize, f32)>,
-    /// Right view: best disparity index per right x.
-    right: Vec<usize>,
-}
-
 /// Matches a rectified pair; returns the left disparity map (`+inf` = no match).
 /// `bounds`, when given, restricts each left pixel's disparities (it must have the
 /// image size).
@@ -185,21 +184,13 @@ pub fn match_rectified(
             ),
         });
     }
-    if options.window_radius == 0 || options.window_radius > 7 {
+    if options.window_radius == 0 || options.window_radius > MAX_RADIUS {
         return Err(StereoError::BadOption {
             option: "window_radius",
-            message: format!("{} is outside 1..=7", options.window_radius),
+            message: format!("{} is outside 1..={MAX_RADIUS}", options.window_radius),
         });
     }
     let r = options.window_radius;
-    let n = ((2 * r + 1) * (2 * r + 1)) as f32;
-    let dmin = options.min_disparity;
-    let nd = (options.max_disparity - dmin + 1) as usize;
-    let lc: Vec<f32> = left.data.iter().map(|v| v.round() - GREY_OFFSET).collect();
-    let rc: Vec<f32> = right.data.iter().map(|v| v.round() - GREY_OFFSET).collect();
-    let (sum_l, inv_l) = window_stats(&lc, w, h, r, options.min_texture);
-    let (sum_r, inv_r) = window_stats(&rc, w, h, r, 0.0);
-
     let mut out = vec![f32::INFINITY; w * h];
     if w <= 2 * r || h <= 2 * r {
         return Ok(DisparityMap {
@@ -208,74 +199,40 @@ pub fn match_rectified(
             data: out,
         });
     }
-    let lc = &lc;
-    let rc = &rc;
+    let lc: Vec<f32> = left.data.iter().map(|v| v.round() - GREY_OFFSET).collect();
+    let rc: Vec<f32> = right.data.iter().map(|v| v.round() - GREY_OFFSET).collect();
+    let (sum_l, inv_l) = window_stats(&lc, w, h, r, options.min_texture);
+    let (sum_r, inv_r) = window_stats(&rc, w, h, r, 0.0);
+    let geometry = Geometry::new(w, options.min_disparity, options.max_disparity);
+    // Right-image rows reversed and zero-padded, so that for left x the values at
+    // x − d, d = dmin + k, are contiguous and increasing in k (see `Geometry::base`).
+    let rev = |img: &[f32]| -> Vec<f32> {
+        let mut outp = vec![0.0f32; h * geometry.padded];
+        for y in 0..h {
+            for x in 0..w {
+                outp[y * geometry.padded + geometry.index_of_right(x)] = img[y * w + x];
+            }
+        }
+        outp
+    };
+    let ctx = Context {
+        w,
+        h,
+        r,
+        n: ((2 * r + 1) * (2 * r + 1)) as f32,
+        g: geometry,
+        lc: &lc,
+        rc_rev: rev(&rc),
+        sum_l: &sum_l,
+        inv_l: &inv_l,
+        sum_r_rev: rev(&sum_r),
+        inv_r_rev: rev(&inv_r),
+        bounds,
+        options,
+    };
     out.par_chunks_mut(BAND_ROWS * w)
         .enumerate()
-        .for_each(|(band, out_band)| {
-            let y_begin = band * BAND_ROWS;
-            let y_end = (y_begin + BAND_ROWS).min(h);
-            // Column sums of L(x, y') R(x − d, y') for y' in the window of the current row.
-            let mut col = vec![0.0f32; nd * w];
-            let mut score = vec![NO_SCORE; nd * w];
-            let add_row = |col: &mut [f32], yy: usize, sign: f32| {
-                let lrow = &lc[yy * w..(yy + 1) * w];
-                let rrow = &rc[yy * w..(yy + 1) * w];
-                for k in 0..nd {
-                    let d = dmin + k as i32;
-                    let c = &mut col[k * w..(k + 1) * w];
-                    let x0 = d.max(0) as usize;
-                    let x1 = (w as i32 + d.min(0)) as usize;
-                    for x in x0..x1 {
-                        c[x] += sign * lrow[x] * rrow[(x as i32 - d) as usize];
-                    }
-                }
-            };
-            let first = y_begin.max(r);
-            for y in y_begin..y_end {
-                if y < r || y + r >= h {
-                    continue;
-                }
-                if y == first {
-                    for yy in y - r..=y + r {
-                        add_row(&mut col, yy, 1.0);
-                    }
-                } else {
-                    add_row(&mut col, y + r, 1.0);
-                    add_row(&mut col, y - r - 1, -1.0);
-                }
-                // NCC per disparity along the row.
-                let row = y * w;
-                for k in 0..nd {
-                    let d = dmin + k as i32;
-                    let c = &col[k * w..(k + 1) * w];
-                    let s = &mut score[k * w..(k + 1) * w];
-                    s.fill(NO_SCORE);
-                    // Left centre x needs x − r ≥ 0, x + r < w, x − d − r ≥ 0, x − d + r < w.
-                    let xa = (r as i32).max(r as i32 + d);
-                    let xb = (w as i32 - 1 - r as i32).min(w as i32 - 1 - r as i32 + d);
-                    if xa > xb {
-                        continue;
-                    }
-                    let (xa, xb) = (xa as usize, xb as usize);
-                    let mut acc: f32 = c[xa - r..=xa + r].iter().sum();
-                    for x in xa..=xb {
-                        if x > xa {
-                            acc += c[x + r] - c[x - r - 1];
-                        }
-                        let xr = (x as i32 - d) as usize;
-                        let il = inv_l[row + x];
-                        let ir = inv_r[row + xr];
-                        if il > 0.0 && ir > 0.0 {
-                            s[x] = (n * acc - sum_l[row + x] * sum_r[row + xr]) * il * ir;
-                        }
-                    }
-                }
-                let winners = winners_of_row(&score, w, nd, dmin, bounds, row);
-                let out_row = &mut out_band[(y - y_begin) * w..(y - y_begin + 1) * w];
-                decide_row(&score, &winners, w, nd, dmin, options, out_row);
-            }
-        });
+        .for_each(|(band, out_band)| ctx.band(band * BAND_ROWS, out_band));
     let mut map = DisparityMap {
         width: w,
         height: h,
@@ -287,79 +244,293 @@ pub fn match_rectified(
     Ok(map)
 }
 
-fn winners_of_row(
-    score: &[f32],
+/// Index arithmetic of the padded, reversed right rows.
+#[derive(Debug, Clone, Copy)]
+struct Geometry {
     w: usize,
-    nd: usize,
     dmin: i32,
-    bounds: Option<&DisparityBounds>,
-    row: usize,
-) -> RowWinners {
-    let mut left = vec![(usize::MAX, NO_SCORE); w];
-    let mut right_best = vec![(usize::MAX, NO_SCORE); w];
-    for k in 0..nd {
-        let d = dmin + k as i32;
-        let s = &score[k * w..(k + 1) * w];
-        for x in 0..w {
-            let v = s[x];
-            if v <= NO_SCORE {
-                continue;
-            }
-            if let Some(b) = bounds {
-                let df = d as f32;
-                if df < b.min[row + x] || df > b.max[row + x] {
-                    continue;
-                }
-            }
-            if v > left[x].1 {
-                left[x] = (k, v);
-            }
-            let xr = (x as i32 - d) as usize;
-            if v > right_best[xr].1 {
-                right_best[xr] = (k, v);
-            }
+    nd: usize,
+    pad: usize,
+    padded: usize,
+}
+
+impl Geometry {
+    fn new(w: usize, dmin: i32, dmax: i32) -> Self {
+        let pad = dmin.unsigned_abs().max(dmax.unsigned_abs()) as usize + 1;
+        Geometry {
+            w,
+            dmin,
+            nd: (dmax - dmin + 1) as usize,
+            pad,
+            padded: w + 2 * pad,
         }
     }
-    RowWinners {
-        left,
-        right: right_best.into_iter().map(|(k, _)| k).collect(),
+    /// Position of right pixel `xr` in a reversed padded row.
+    fn index_of_right(&self, xr: usize) -> usize {
+        self.w - 1 - xr + self.pad
+    }
+    /// Position of right pixel `x − dmin` (k = 0) for left pixel `x`; `x − d` for
+    /// d = dmin + k is at `base + k`.
+    fn base(&self, x: usize) -> usize {
+        (self.w as i64 - 1 - x as i64 + i64::from(self.dmin) + self.pad as i64) as usize
     }
 }
 
-fn decide_row(
-    score: &[f32],
-    winners: &RowWinners,
+struct Context<'a> {
     w: usize,
-    nd: usize,
-    dmin: i32,
-    options: &MatchOptions,
-    out_row: &mut [f32],
-) {
-    for x in 0..w {
-        let (k, best) = winners.left[x];
-        if k == usize::MAX || best < options.min_ncc || k == 0 || k + 1 >= nd {
-            continue;
-        }
-        let d = dmin + k as i32;
-        if options.lr_tolerance >= 0.0 {
-            let xr = (x as i32 - d) as usize;
-            let kr = winners.right[xr];
-            if kr == usize::MAX || (kr as f32 - k as f32).abs() > options.lr_tolerance {
-                continue;
+    h: usize,
+    r: usize,
+    n: f32,
+    g: Geometry,
+    lc: &'a [f32],
+    rc_rev: Vec<f32>,
+    sum_l: &'a [f32],
+    inv_l: &'a [f32],
+    sum_r_rev: Vec<f32>,
+    inv_r_rev: Vec<f32>,
+    bounds: Option<&'a DisparityBounds>,
+    options: &'a MatchOptions,
+}
+
+impl Context<'_> {
+    #[inline(always)]
+    /// Adds `sign ·` row `yy`'s products L(x) R(x − d) to the column sums.
+    fn add_row(&self, col: &mut [f32], yy: usize, sign: f32) {
+        let nd = self.g.nd;
+        let lrow = &self.lc[yy * self.w..(yy + 1) * self.w];
+        let rrow = &self.rc_rev[yy * self.g.padded..(yy + 1) * self.g.padded];
+        for (x, &l) in lrow.iter().enumerate() {
+            let l = sign * l;
+            let base = self.g.base(x);
+            let c = &mut col[x * nd..(x + 1) * nd];
+            for (ck, &rk) in c.iter_mut().zip(&rrow[base..base + nd]) {
+                *ck += l * rk;
             }
         }
-        let mut disparity = d as f32;
-        if options.subpixel {
-            let (a, c) = (score[(k - 1) * w + x], score[(k + 1) * w + x]);
-            if a > NO_SCORE && c > NO_SCORE {
-                let denom = a - 2.0 * best + c;
-                if denom < 0.0 {
-                    disparity += (0.5 * (a - c) / denom).clamp(-0.5, 0.5);
+    }
+
+    /// Disparity index range allowed at left pixel `i` (empty when lo > hi).
+    #[inline(always)]
+    fn allowed(&self, i: usize) -> (usize, usize) {
+        let nd = self.g.nd;
+        match self.bounds {
+            None => (0, nd - 1),
+            Some(b) => {
+                let lo = (b.min[i] - self.g.dmin as f32).ceil().max(0.0);
+                let hi = (b.max[i] - self.g.dmin as f32).floor().min((nd - 1) as f32);
+                if lo <= hi {
+                    (lo as usize, hi as usize)
+                } else {
+                    (1, 0)
                 }
             }
         }
-        out_row[x] = disparity;
     }
+
+    /// One band of rows, compiled for AVX2 when the CPU has it (same results: no
+    /// fused or reordered arithmetic is introduced, only wider vectors).
+    fn band(&self, y_begin: usize, out_band: &mut [f32]) {
+        #[cfg(target_arch = "x86_64")]
+        if std::is_x86_feature_detected!("avx2") {
+            // SAFETY: the CPU supports AVX2, checked just above.
+            unsafe { self.band_avx2(y_begin, out_band) };
+            return;
+        }
+        self.band_generic(y_begin, out_band);
+    }
+
+    #[cfg(target_arch = "x86_64")]
+    #[target_feature(enable = "avx2")]
+    fn band_avx2(&self, y_begin: usize, out_band: &mut [f32]) {
+        self.band_generic(y_begin, out_band);
+    }
+
+    #[inline(always)]
+    fn band_generic(&self, y_begin: usize, out_band: &mut [f32]) {
+        let (w, h, r, nd) = (self.w, self.h, self.r, self.g.nd);
+        let y_end = (y_begin + BAND_ROWS).min(h);
+        let mut col = vec![0.0f32; nd * w];
+        let mut score = vec![NO_SCORE; nd * w];
+        let mut acc = vec![0.0f32; nd];
+        let mut right_val = vec![NO_SCORE; self.g.padded];
+        let mut right_k = vec![u32::MAX; self.g.padded];
+        let mut left_k = vec![u32::MAX; w];
+        let first = y_begin.max(r);
+        for y in first..y_end.min(h - r) {
+            if y == first {
+                for yy in y - r..=y + r {
+                    self.add_row(&mut col, yy, 1.0);
+                }
+            } else {
+                self.add_row(&mut col, y + r, 1.0);
+                self.add_row(&mut col, y - r - 1, -1.0);
+            }
+            let row = y * w;
+            let sr = &self.sum_r_rev[y * self.g.padded..(y + 1) * self.g.padded];
+            let ir = &self.inv_r_rev[y * self.g.padded..(y + 1) * self.g.padded];
+            right_val.fill(NO_SCORE);
+            right_k.fill(u32::MAX);
+            left_k.fill(u32::MAX);
+            acc.fill(0.0);
+            for xx in 0..2 * r {
+                for (a, c) in acc.iter_mut().zip(&col[xx * nd..(xx + 1) * nd]) {
+                    *a += c;
+                }
+            }
+            for x in r..w - r {
+                // acc = Σ col[x − r ..= x + r]
+                let enter = &col[(x + r) * nd..(x + r + 1) * nd];
+                if x > r {
+                    let leave = &col[(x - r - 1) * nd..(x - r) * nd];
+                    for ((a, e), l) in acc.iter_mut().zip(enter).zip(leave) {
+                        *a += e - l;
+                    }
+                } else {
+                    for (a, e) in acc.iter_mut().zip(enter) {
+                        *a += e;
+                    }
+                }
+                let s = &mut score[x * nd..(x + 1) * nd];
+                s.fill(NO_SCORE);
+                let il = self.inv_l[row + x];
+                let (lo, hi) = self.allowed(row + x);
+                if il == 0.0 || lo > hi {
+                    continue;
+                }
+                let sl = self.sum_l[row + x];
+                let base = self.g.base(x);
+                let n = self.n;
+                for (((sk, &ak), &srk), &irk) in s[lo..=hi]
+                    .iter_mut()
+                    .zip(&acc[lo..=hi])
+                    .zip(&sr[base + lo..=base + hi])
+                    .zip(&ir[base + lo..=base + hi])
+                {
+                    let v = (n * ak - sl * srk) * il * irk;
+                    *sk = if irk > 0.0 { v } else { NO_SCORE };
+                }
+                // Winner-take-all, left view and (scattered) right view.
+                let (kbest, _) = lane_argmax(&s[lo..=hi]);
+                left_k[x] = (lo + kbest) as u32;
+                let rv = &mut right_val[base + lo..=base + hi];
+                let rk = &mut right_k[base + lo..=base + hi];
+                for (j, ((&v, rvj), rkj)) in s[lo..=hi].iter().zip(rv).zip(rk).enumerate() {
+                    let take = v > *rvj;
+                    *rvj = if take { v } else { *rvj };
+                    *rkj = if take { (lo + j) as u32 } else { *rkj };
+                }
+            }
+            let out_row = &mut out_band[(y - y_begin) * w..(y - y_begin + 1) * w];
+            self.decide_row(&score, &left_k, &right_k, row, out_row);
+        }
+    }
+
+    #[inline(always)]
+    fn decide_row(
+        &self,
+        score: &[f32],
+        left_k: &[u32],
+        right_k: &[u32],
+        row: usize,
+        out_row: &mut [f32],
+    ) {
+        let nd = self.g.nd;
+        let o = self.options;
+        for (x, &k) in left_k.iter().enumerate() {
+            if k == u32::MAX {
+                continue;
+            }
+            let k = k as usize;
+            let s = &score[x * nd..(x + 1) * nd];
+            let best = s[k];
+            let (lo, hi) = self.allowed(row + x);
+            if best < o.min_ncc || k == lo || k == hi {
+                continue;
+            }
+            if o.lr_tolerance >= 0.0 {
+                let kr = right_k[self.g.base(x) + k];
+                if kr == u32::MAX || (kr as f32 - k as f32).abs() > o.lr_tolerance {
+                    continue;
+                }
+            }
+            if o.uniqueness > 0.0 {
+                // Cost 1 − NCC of the best candidate away from the winner's neighbours.
+                let below = if k >= lo + 2 { lane_max(&s[lo..k - 1]) } else { NO_SCORE };
+                let above = if k + 2 <= hi { lane_max(&s[k + 2..=hi]) } else { NO_SCORE };
+                let other = below.max(above);
+                if 1.0 - other < (1.0 - best) * (1.0 + o.uniqueness) {
+                    continue;
+                }
+            }
+            let mut disparity = (self.g.dmin + k as i32) as f32;
+            if o.subpixel {
+                let (a, c) = (s[k - 1], s[k + 1]);
+                if a > NO_SCORE && c > NO_SCORE {
+                    let denom = a - 2.0 * best + c;
+                    if denom < 0.0 {
+                        disparity += (0.5 * (a - c) / denom).clamp(-0.5, 0.5);
+                    }
+                }
+            }
+            out_row[x] = disparity;
+        }
+    }
+}
+
+/// Lanes of the vectorisable reductions below.
+const LANES: usize = 8;
+
+/// Largest value of a slice (`NO_SCORE` when empty), in a form that vectorises.
+#[inline(always)]
+fn lane_max(v: &[f32]) -> f32 {
+    let mut m = [NO_SCORE; LANES];
+    let chunks = v.chunks_exact(LANES);
+    let rest = chunks.remainder();
+    for c in chunks {
+        for i in 0..LANES {
+            m[i] = if c[i] > m[i] { c[i] } else { m[i] };
+        }
+    }
+    let mut best = rest.iter().copied().fold(NO_SCORE, f32::max);
+    for x in m {
+        best = best.max(x);
+    }
+    best
+}
+
+/// Index and value of the first largest element (index 0 and `NO_SCORE` when all are
+/// `NO_SCORE`), vectorisable.
+#[inline(always)]
+fn lane_argmax(v: &[f32]) -> (usize, f32) {
+    let mut m = [NO_SCORE; LANES];
+    let mut at = [0u32; LANES];
+    let chunks = v.chunks_exact(LANES);
+    let rest = chunks.remainder();
+    for (ci, c) in chunks.enumerate() {
+        for i in 0..LANES {
+            let take = c[i] > m[i];
+            m[i] = if take { c[i] } else { m[i] };
+            at[i] = if take { (ci * LANES + i) as u32 } else { at[i] };
+        }
+    }
+    let mut best = (0usize, NO_SCORE);
+    let mut consider = |k: usize, val: f32| {
+        if val > best.1 || (val == best.1 && k < best.0) {
+            best = (k, val);
+        }
+    };
+    for i in 0..LANES {
+        if m[i] > NO_SCORE {
+            consider(at[i] as usize, m[i]);
+        }
+    }
+    let offset = v.len() - rest.len();
+    for (i, &val) in rest.iter().enumerate() {
+        if val > NO_SCORE {
+            consider(offset + i, val);
+        }
+    }
+    best
 }
 
 /// Removes connected patches (4-neighbours within `range`) of at most `max_size` pixels.
