@@ -217,10 +217,30 @@ fn main() -> Result<(), String> {
             .filter(|v| !v.is_nan())
             .fold(0.0f32, f32::max);
         let n = ((gt_max.floor() as i32 + 1 + 15) / 16) * 16;
-        let options = MatchOptions {
+        let mut options = MatchOptions {
             max_disparity: n - 1,
             ..MatchOptions::default()
         };
+        let num =
+            |name: &str| flag(name).and_then(|v| v.to_str().and_then(|s| s.parse::<f32>().ok()));
+        if let Some(v) = num("--window-radius") {
+            options.window_radius = v as usize;
+        }
+        if let Some(v) = num("--min-ncc") {
+            options.min_ncc = v;
+        }
+        if let Some(v) = num("--uniqueness") {
+            options.uniqueness = v;
+        }
+        if let Some(v) = num("--min-texture") {
+            options.min_texture = v;
+        }
+        if let Some(v) = num("--speckle-size") {
+            options.speckle_size = v as usize;
+        }
+        if let Some(v) = num("--lr-tolerance") {
+            options.lr_tolerance = v;
+        }
         let mut best = f64::MAX;
         let mut disp = None;
         for _ in 0..3 {

@@ -18,11 +18,17 @@ enum Command {
     /// Work with body model files: check, mesh, picture.
     #[command(subcommand)]
     Model(cli::model::ModelCommand),
+    /// Disparity map of an already rectified image pair (PFM, +inf = none).
+    Disparity(cli::vision::DisparityArgs),
+    /// World point cloud of one frame of a capture, by correlation stereo.
+    Stereo(cli::vision::StereoArgs),
 }
 
 fn main() -> anyhow::Result<()> {
     let args = Args::parse();
     match args.command {
         Command::Model(cmd) => cli::model::run(cmd),
+        Command::Disparity(args) => cli::vision::disparity(args),
+        Command::Stereo(args) => cli::vision::stereo(args),
     }
 }

@@ -38,7 +38,7 @@ const MAX_RADIUS: usize = 7;
 /// Tunables of [`match_rectified`].
 #[derive(Debug, Clone, PartialEq)]
 pub struct MatchOptions {
-    /// Half-size r of the square correlation window (window = 2r+1 pixels). Default 4.
+    /// Half-size r of the square correlation window (window = 2r+1 pixels). Default 3.
     pub window_radius: usize,
     /// Smallest disparity searched, pixels. Default 0.
     pub min_disparity: i32,
@@ -59,15 +59,15 @@ pub struct MatchOptions {
     /// Parabola sub-pixel refinement. Default true.
     pub subpixel: bool,
     /// Uniqueness margin u: a winner with cost c = 1 − NCC is rejected when another
-    /// disparity (not adjacent to it) costs less than c (1 + u). Default 0.15 (OpenCV's
-    /// `uniquenessRatio` 15); 0 disables.
+    /// disparity (not adjacent to it) costs less than c (1 + u). Default 0.5 (the
+    /// analogue of OpenCV's `uniquenessRatio` 50 on SAD costs); 0 disables.
     pub uniqueness: f32,
 }
 
 impl Default for MatchOptions {
     fn default() -> Self {
         MatchOptions {
-            window_radius: 4,
+            window_radius: 3,
             min_disparity: 0,
             max_disparity: 64,
             min_ncc: 0.5,
@@ -76,7 +76,7 @@ impl Default for MatchOptions {
             speckle_size: 100,
             speckle_range: 1.0,
             subpixel: true,
-            uniqueness: 0.15,
+            uniqueness: 0.5,
         }
     }
 }
@@ -455,8 +455,16 @@ impl Context<'_> {
             }
             if o.uniqueness > 0.0 {
                 // Cost 1 − NCC of the best candidate away from the winner's neighbours.
-                let below = if k >= lo + 2 { lane_max(&s[lo..k - 1]) } else { NO_SCORE };
-                let above = if k + 2 <= hi { lane_max(&s[k + 2..=hi]) } else { NO_SCORE };
+                let below = if k >= lo + 2 {
+                    lane_max(&s[lo..k - 1])
+                } else {
+                    NO_SCORE
+                };
+                let above = if k + 2 <= hi {
+                    lane_max(&s[k + 2..=hi])
+                } else {
+                    NO_SCORE
+                };
                 let other = below.max(above);
                 if 1.0 - other < (1.0 - best) * (1.0 + o.uniqueness) {
                     continue;

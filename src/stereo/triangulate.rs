@@ -8,7 +8,10 @@
 //! complementary (each pair is blind to texture along its own epipolar direction). The
 //! merged cloud is the union of the pairs' points that survive the body-volume tests:
 //! a depth range (metres along each pair's axis) and, when the capture has foreground
-//! masks, the visual hull (every camera that sees the point must see it inside its mask).
+//! masks, the visual hull (every camera that sees the point must see it inside its mask);
+//! pairs that share a left camera also cross-check each other: a point is dropped when
+//! the other pair found the same left pixel at a different depth (typically at depth
+//! edges, where each baseline fails differently).
 
 use image::GrayImage;
 use nalgebra::Point3;
@@ -35,11 +38,16 @@ pub struct CloudOptions {
     /// visual hull of all masks, when the frame has masks. Default true.
     pub use_masks: bool,
     /// Erosion of the left mask before matching, pixels; keeps windows off the
-    /// silhouette, where foreground and background mix. Default 3.
+    /// silhouette, where foreground and background mix. Default 4 (window radius + 1).
     pub mask_erosion: usize,
     /// Slack of the visual-hull test, pixels (a point passes if its projection is
     /// within this distance of a mask pixel). Default 1.
     pub hull_slack: usize,
+    /// Cross-check of pairs that share a left camera, metres: a point is dropped when
+    /// another pair has points at the same left-camera pixel (±1 px) but none within
+    /// this depth difference. Points that no other pair saw are kept. Default 0.02;
+    /// `None` disables.
+    pub pair_agreement: Option<f64>,
 }
 
 impl Default for CloudOptions {
@@ -48,8 +56,9 @@ impl Default for CloudOptions {
             matching: MatchOptions::default(),
             depth_range: None,
             use_masks: true,
-            mask_erosion: 3,
+            mask_erosion: 4,
             hull_slack: 1,
+            pair_agreement: Some(0.02),
         }
     }
 }
@@ -150,6 +159,7 @@ impl StereoRig {
         let masks = frame.masks.as_ref().filter(|_| options.use_masks);
         let mut points = Vec::new();
         let mut reports = Vec::new();
+        let mut per_pair = Vec::with_capacity(self.pairs.len());
         for (l, r, rect) in &self.pairs {
             let (Some(gl), Some(gr)) = (greys.get(*l), greys.get(*r)) else {
                 return Err(StereoError::BadOption {
@@ -208,7 +218,7 @@ impl StereoRig {
             }
             let disparity = match_rectified(&left, &right, &matching, Some(&bounds))?;
             let mut matched = 0;
-            let mut kept = 0;
+            let mut candidates = Vec::new();
             for v in 0..rect.height {
                 for u in 0..rect.width {
                     let d = disparity.data[v * rect.width + u];
@@ -228,16 +238,76 @@ impl StereoRig {
                     {
                         continue;
                     }
-                    kept += 1;
-                    points.push(p);
+                    let Some(src) = rect.left_source(u, v) else {
+                        continue;
+                    };
+                    candidates.push((src, p));
                 }
             }
             reports.push(PairReport {
                 left: self.calibration.names[*l].clone(),
                 right: self.calibration.names[*r].clone(),
                 matched,
-                kept,
+                kept: 0,
             });
+            per_pair.push(candidates);
+        }
+        // Depth maps in each left camera's own pixels, for the cross-check.
+        let depth_maps: Vec<Option<(usize, Vec<f32>)>> = self
+            .pairs
+            .iter()
+            .zip(&per_pair)
+            .map(|((l, _, _), cands)| {
+                let img = frame.images.get(*l)?;
+                let (w, h) = (img.width() as usize, img.height() as usize);
+                let cam = &self.calibration.cameras[*l];
+                let mut map = vec![f32::NAN; w * h];
+                for (src, p) in cands {
+                    let (x, y) = (src.x.round(), src.y.round());
+                    if x >= 0.0 && y >= 0.0 && (x as usize) < w && (y as usize) < h {
+                        map[y as usize * w + x as usize] = cam.camera_from_world(p).z as f32;
+                    }
+                }
+                Some((w, map))
+            })
+            .collect();
+        for (a, cands) in per_pair.iter().enumerate() {
+            let la = self.pairs[a].0;
+            let cam = &self.calibration.cameras[la];
+            for (src, p) in cands {
+                if let Some(tol) = options.pair_agreement {
+                    let z = cam.camera_from_world(p).z;
+                    let disagrees = self.pairs.iter().enumerate().any(|(b, (lb, _, _))| {
+                        if b == a || *lb != la {
+                            return false;
+                        }
+                        let Some((w, map)) = &depth_maps[b] else {
+                            return false;
+                        };
+                        let h = map.len() / w;
+                        let (x, y) = (src.x.round() as i64, src.y.round() as i64);
+                        let mut seen = false;
+                        for yy in (y - 1).max(0)..=(y + 1).min(h as i64 - 1) {
+                            for xx in (x - 1).max(0)..=(x + 1).min(*w as i64 - 1) {
+                                let zb = map[yy as usize * w + xx as usize];
+                                if zb.is_nan() {
+                                    continue;
+                                }
+                                if (f64::from(zb) - z).abs() <= tol {
+                                    return false;
+                                }
+                                seen = true;
+                            }
+                        }
+                        seen
+                    });
+                    if disagrees {
+                        continue;
+                    }
+                }
+                reports[a].kept += 1;
+                points.push(*p);
+            }
         }
         Ok((points, reports))
     }

@@ -1,0 +1,161 @@
+//! `softcap disparity` and `softcap stereo`: correlation stereo on a rectified pair or on
+//! a frame of a capture directory.
+
+use std::path::PathBuf;
+
+use anyhow::{Context, bail};
+use clap::Args;
+
+use softcap::capture::Capture;
+use softcap::io::pfm::write_pfm;
+use softcap::io::ply::write_points;
+use softcap::stereo::{CloudOptions, GreyImage, MatchOptions, StereoRig, match_rectified};
+
+/// Matching options shared by both commands.
+#[derive(Args)]
+pub struct MatchArgs {
+    /// Half-size of the correlation window (window = 2r+1 pixels).
+    #[arg(long, default_value_t = MatchOptions::default().window_radius)]
+    window_radius: usize,
+    /// Smallest accepted NCC score.
+    #[arg(long, default_value_t = MatchOptions::default().min_ncc)]
+    min_ncc: f32,
+    /// Uniqueness margin (0 disables).
+    #[arg(long, default_value_t = MatchOptions::default().uniqueness)]
+    uniqueness: f32,
+    /// Smallest grey-level standard deviation of a window.
+    #[arg(long, default_value_t = MatchOptions::default().min_texture)]
+    min_texture: f32,
+}
+
+impl MatchArgs {
+    fn options(&self, min_disparity: i32, max_disparity: i32) -> MatchOptions {
+        MatchOptions {
+            window_radius: self.window_radius,
+            min_disparity,
+            max_disparity,
+            min_ncc: self.min_ncc,
+            uniqueness: self.uniqueness,
+            min_texture: self.min_texture,
+            ..MatchOptions::default()
+        }
+    }
+}
+
+/// `softcap disparity LEFT RIGHT`.
+#[derive(Args)]
+pub struct DisparityArgs {
+    /// Left image of a rectified pair.
+    left: PathBuf,
+    /// Right image of the same pair (same size).
+    right: PathBuf,
+    /// Largest disparity searched, pixels (the search is [min-disp, max-disp)).
+    #[arg(long)]
+    max_disp: i32,
+    /// Smallest disparity searched, pixels.
+    #[arg(long, default_value_t = 0)]
+    min_disp: i32,
+    #[command(flatten)]
+    matching: MatchArgs,
+    /// Output disparity map (PFM, +inf where no disparity).
+    #[arg(short, long)]
+    output: PathBuf,
+}
+
+/// `softcap stereo CAPTURE`.
+#[derive(Args)]
+pub struct StereoArgs {
+    /// Capture directory (intri.yml, extri.yml, images/, optional masks/).
+    capture: PathBuf,
+    /// Frame name (file stem, e.g. 000000).
+    #[arg(long)]
+    frame: String,
+    /// Reference camera paired with every other one (default: the first camera).
+    #[arg(long)]
+    reference: Option<String>,
+    /// Nearest depth kept, metres.
+    #[arg(long)]
+    near: Option<f64>,
+    /// Farthest depth kept, metres.
+    #[arg(long)]
+    far: Option<f64>,
+    /// Largest disparity searched when no depth range is given, pixels.
+    #[arg(long, default_value_t = 128)]
+    max_disp: i32,
+    /// Ignore the capture's masks.
+    #[arg(long)]
+    no_masks: bool,
+    #[command(flatten)]
+    matching: MatchArgs,
+    /// Output point cloud (PLY, world frame, metres).
+    #[arg(short, long)]
+    output: PathBuf,
+}
+
+fn grey(path: &PathBuf) -> anyhow::Result<GreyImage> {
+    let img = image::open(path).with_context(|| format!("{}: unreadable image", path.display()))?;
+    Ok(GreyImage::from_rgb(&img.to_rgb8()))
+}
+
+pub fn disparity(args: DisparityArgs) -> anyhow::Result<()> {
+    let left = grey(&args.left)?;
+    let right = grey(&args.right)?;
+    let options = args.matching.options(args.min_disp, args.max_disp - 1);
+    let disp = match_rectified(&left, &right, &options, None).with_context(|| {
+        format!(
+            "matching {} against {}",
+            args.left.display(),
+            args.right.display()
+        )
+    })?;
+    let valid = disp.data.iter().filter(|d| d.is_finite()).count();
+    write_pfm(&args.output, &disp)?;
+    println!(
+        "{}: {}x{}, {:.1} % of pixels with a disparity",
+        args.output.display(),
+        disp.width,
+        disp.height,
+        100.0 * valid as f64 / disp.data.len().max(1) as f64
+    );
+    Ok(())
+}
+
+pub fn stereo(args: StereoArgs) -> anyhow::Result<()> {
+    let capture = Capture::open(&args.capture)?;
+    let frame = capture.load_frame(&args.frame)?;
+    let depth_range = match (args.near, args.far) {
+        (Some(n), Some(f)) => Some((n, f)),
+        (None, None) => None,
+        _ => bail!("give both --near and --far, or neither"),
+    };
+    let options = CloudOptions {
+        matching: args.matching.options(0, args.max_disp - 1),
+        depth_range,
+        use_masks: !args.no_masks,
+        ..CloudOptions::default()
+    };
+    let calib = capture.calibration();
+    let reference = args
+        .reference
+        .clone()
+        .or_else(|| calib.names.first().cloned())
+        .context("the calibration has no cameras")?;
+    let sizes: Vec<(usize, usize)> = frame
+        .images
+        .iter()
+        .map(|i| (i.width() as usize, i.height() as usize))
+        .collect();
+    let rig = StereoRig::reference_pairs(calib, &sizes, &reference)?;
+    let (points, reports) = rig
+        .cloud(&frame, &options)
+        .with_context(|| format!("stereo on frame {}", args.frame))?;
+    for r in &reports {
+        println!(
+            "pair {}-{}: {} pixels matched, {} points kept",
+            r.left, r.right, r.matched, r.kept
+        );
+    }
+    write_points(&args.output, &points)?;
+    println!("{}: {} points", args.output.display(), points.len());
+    Ok(())
+}
