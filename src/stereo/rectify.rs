@@ -154,9 +154,10 @@ impl RectifiedPair {
         };
         let (umin, umax) = clamp(umin, umax);
         let (vmin, vmax) = clamp(vmin, vmax);
-        let (cx, cy) = (-umin.floor(), -vmin.floor());
-        let width = (umax.ceil() + cx) as usize + 1;
-        let height = (vmax.ceil() + cy) as usize + 1;
+        // Pixel 0 sits on the bound; the tolerance absorbs rounding of the border rays.
+        let (cx, cy) = (-umin, -vmin);
+        let width = ((umax - umin) - 1e-6).ceil() as usize + 1;
+        let height = ((vmax - vmin) - 1e-6).ceil() as usize + 1;
         let make_map = |cam: &Camera, (w, h): (usize, usize)| -> Vec<[f32; 2]> {
             let cam_from_rect = cam.rotation() * rotation.inverse();
             let mut map = vec![[f32::NAN; 2]; width * height];
