@@ -238,6 +238,15 @@ fn main() -> Result<(), String> {
         if let Some(v) = num("--speckle-size") {
             options.speckle_size = v as usize;
         }
+        if let Some(v) = num("--speckle-range") {
+            options.speckle_range = v;
+        }
+        if let Some(v) = num("--prefilter-cap") {
+            options.prefilter_cap = v;
+        }
+        if let Some(v) = num("--window-shift") {
+            options.window_shift = v as usize;
+        }
         if let Some(v) = num("--lr-tolerance") {
             options.lr_tolerance = v;
         }

@@ -15,6 +15,14 @@
 //! integer in `f32` (≤ 2²⁴ for windows up to 15×15): results do not depend on how rows are
 //! split into bands, hence not on the thread schedule.
 //!
+//! The matched signal is, by default, the horizontal Sobel derivative clipped to ±8
+//! grey levels per pixel (OpenCV's block-matcher prefilter): clipping keeps the occluding
+//! contour, usually the strongest edge in a window, from dominating the correlation,
+//! which halves the errors next to depth edges on the Middlebury pairs. Windows are
+//! *shiftable* (Fusiello et al. 1997's multiple windows, in max form): the score of
+//! (x, y, d) is the best NCC among the windows centred within `window_shift` pixels, so
+//! that near a depth edge one window can lie on a single surface.
+//!
 //! Decisions per pixel: winner-take-all over the allowed disparities; parabola through
 //! the NCC at d−1, d, d+1 for the sub-pixel offset; rejection when the window's grey-level
 //! standard deviation is below `min_texture`, when the best NCC is below `min_ncc`, when
@@ -29,7 +37,7 @@ use super::{DisparityMap, GreyImage, StereoError};
 /// Grey level subtracted before correlating (keeps products small and exact).
 const GREY_OFFSET: f32 = 128.0;
 /// Rows per parallel band; each band re-initialises its column sums (2r+1 rows).
-const BAND_ROWS: usize = 24;
+const BAND_ROWS: usize = 32;
 /// NCC value meaning "not evaluated".
 const NO_SCORE: f32 = -2.0;
 /// Largest window radius for which all window sums stay exact in `f32`.
@@ -46,7 +54,8 @@ pub struct MatchOptions {
     pub max_disparity: i32,
     /// Smallest accepted correlation score (−1…1). Default 0.5.
     pub min_ncc: f32,
-    /// Smallest grey-level standard deviation in the left window (grey levels). Default 2.
+    /// Smallest standard deviation of the matched signal (grey levels, or grey levels per
+    /// pixel with the prefilter) in the left window. Default 0.5.
     pub min_texture: f32,
     /// Largest |d_left − d_right| accepted by the left–right check, pixels. Default 1.
     /// Negative disables the check.
@@ -58,9 +67,17 @@ pub struct MatchOptions {
     pub speckle_range: f32,
     /// Parabola sub-pixel refinement. Default true.
     pub subpixel: bool,
+    /// Shiftable windows: the score of (x, y, d) is the best NCC of the windows
+    /// centred within this many pixels of (x, y) (in x and y), so that near a depth edge
+    /// some window lies on one surface only (less "foreground fattening"). 0 disables.
+    /// Default 1.
+    pub window_shift: usize,
+    /// When > 0, match the horizontal Sobel derivative (scaled by 1/4, i.e. grey levels
+    /// per pixel) clipped to ±this value instead of the grey levels, as OpenCV's block
+    /// matcher does (`preFilterCap`); 0 matches grey levels. Default 8.
+    pub prefilter_cap: f32,
     /// Uniqueness margin u: a winner with cost c = 1 − NCC is rejected when another
-    /// disparity (not adjacent to it) costs less than c (1 + u). Default 0.5 (the
-    /// analogue of OpenCV's `uniquenessRatio` 50 on SAD costs); 0 disables.
+    /// disparity (not adjacent to it) costs less than c (1 + u). Default 0.1; 0 disables.
     pub uniqueness: f32,
 }
 
@@ -71,12 +88,14 @@ impl Default for MatchOptions {
             min_disparity: 0,
             max_disparity: 64,
             min_ncc: 0.5,
-            min_texture: 2.0,
+            min_texture: 0.5,
             lr_tolerance: 1.0,
             speckle_size: 100,
             speckle_range: 1.0,
             subpixel: true,
-            uniqueness: 0.5,
+            uniqueness: 0.1,
+            window_shift: 1,
+            prefilter_cap: 8.0,
         }
     }
 }
@@ -199,8 +218,17 @@ pub fn match_rectified(
             data: out,
         });
     }
-    let lc: Vec<f32> = left.data.iter().map(|v| v.round() - GREY_OFFSET).collect();
-    let rc: Vec<f32> = right.data.iter().map(|v| v.round() - GREY_OFFSET).collect();
+    let (lc, rc) = if options.prefilter_cap > 0.0 {
+        (
+            sobel_x_clipped(left, options.prefilter_cap),
+            sobel_x_clipped(right, options.prefilter_cap),
+        )
+    } else {
+        (
+            left.data.iter().map(|v| v.round() - GREY_OFFSET).collect(),
+            right.data.iter().map(|v| v.round() - GREY_OFFSET).collect(),
+        )
+    };
     let (sum_l, inv_l) = window_stats(&lc, w, h, r, options.min_texture);
     let (sum_r, inv_r) = window_stats(&rc, w, h, r, 0.0);
     let geometry = Geometry::new(w, options.min_disparity, options.max_disparity);
@@ -250,17 +278,23 @@ struct Geometry {
     w: usize,
     dmin: i32,
     nd: usize,
+    /// `nd` rounded up to a multiple of [`LANES`]: the per-pixel stride of the score
+    /// and column-sum buffers (the extra disparities are computed, never chosen).
+    stride: usize,
     pad: usize,
     padded: usize,
 }
 
 impl Geometry {
     fn new(w: usize, dmin: i32, dmax: i32) -> Self {
-        let pad = dmin.unsigned_abs().max(dmax.unsigned_abs()) as usize + 1;
+        let nd = (dmax - dmin + 1) as usize;
+        let stride = nd.div_ceil(LANES) * LANES;
+        let pad = dmin.unsigned_abs().max(dmax.unsigned_abs()) as usize + 1 + (stride - nd);
         Geometry {
             w,
             dmin,
-            nd: (dmax - dmin + 1) as usize,
+            nd,
+            stride,
             pad,
             padded: w + 2 * pad,
         }
@@ -296,15 +330,20 @@ impl Context<'_> {
     #[inline(always)]
     /// Adds `sign ·` row `yy`'s products L(x) R(x − d) to the column sums.
     fn add_row(&self, col: &mut [f32], yy: usize, sign: f32) {
-        let nd = self.g.nd;
+        let nd = self.g.stride;
         let lrow = &self.lc[yy * self.w..(yy + 1) * self.w];
         let rrow = &self.rc_rev[yy * self.g.padded..(yy + 1) * self.g.padded];
         for (x, &l) in lrow.iter().enumerate() {
             let l = sign * l;
             let base = self.g.base(x);
             let c = &mut col[x * nd..(x + 1) * nd];
-            for (ck, &rk) in c.iter_mut().zip(&rrow[base..base + nd]) {
-                *ck += l * rk;
+            for (c8, r8) in c
+                .chunks_exact_mut(LANES)
+                .zip(rrow[base..base + nd].chunks_exact(LANES))
+            {
+                if let (Ok(c8), Ok(r8)) = (c8.try_into(), r8.try_into()) {
+                    add_scaled(c8, l, r8);
+                }
             }
         }
     }
@@ -347,81 +386,183 @@ impl Context<'_> {
 
     #[inline(always)]
     fn band_generic(&self, y_begin: usize, out_band: &mut [f32]) {
-        let (w, h, r, nd) = (self.w, self.h, self.r, self.g.nd);
+        let (w, h, r, nd) = (self.w, self.h, self.r, self.g.stride);
+        let shift = self.options.window_shift;
+        let depth = 2 * shift + 1;
         let y_end = (y_begin + BAND_ROWS).min(h);
+        // Rows whose scores are needed: the band's rows ± the window shift, inside the
+        // rows where a window fits.
+        let first = y_begin.saturating_sub(shift).max(r);
+        let last = (y_end - 1 + shift).min(h - 1 - r);
+        if first > last {
+            return;
+        }
         let mut col = vec![0.0f32; nd * w];
-        let mut score = vec![NO_SCORE; nd * w];
+        let mut raw = vec![NO_SCORE; nd * w];
+        let mut ring = vec![NO_SCORE; depth * nd * w];
+        let mut ring_row = vec![usize::MAX; depth];
+        let mut comb = vec![NO_SCORE; if shift > 0 { nd * w } else { 0 }];
         let mut acc = vec![0.0f32; nd];
         let mut right_val = vec![NO_SCORE; self.g.padded];
         let mut right_k = vec![u32::MAX; self.g.padded];
         let mut left_k = vec![u32::MAX; w];
-        let first = y_begin.max(r);
-        for y in first..y_end.min(h - r) {
-            if y == first {
-                for yy in y - r..=y + r {
+        let mut next_out = y_begin.max(r);
+        for yc in first..=last {
+            if yc == first {
+                for yy in yc - r..=yc + r {
                     self.add_row(&mut col, yy, 1.0);
                 }
             } else {
-                self.add_row(&mut col, y + r, 1.0);
-                self.add_row(&mut col, y - r - 1, -1.0);
+                self.add_row(&mut col, yc + r, 1.0);
+                self.add_row(&mut col, yc - r - 1, -1.0);
             }
-            let row = y * w;
-            let sr = &self.sum_r_rev[y * self.g.padded..(y + 1) * self.g.padded];
-            let ir = &self.inv_r_rev[y * self.g.padded..(y + 1) * self.g.padded];
-            right_val.fill(NO_SCORE);
-            right_k.fill(u32::MAX);
-            left_k.fill(u32::MAX);
-            acc.fill(0.0);
-            for xx in 0..2 * r {
-                for (a, c) in acc.iter_mut().zip(&col[xx * nd..(xx + 1) * nd]) {
-                    *a += c;
+            let slot = yc % depth;
+            ring_row[slot] = yc;
+            let target = if shift > 0 {
+                &mut raw[..]
+            } else {
+                &mut ring[slot * nd * w..(slot + 1) * nd * w]
+            };
+            self.score_row(yc, &col, &mut acc, target);
+            if shift > 0 {
+                // Horizontal part of the shiftable window: max over x ± shift.
+                let dst = &mut ring[slot * nd * w..(slot + 1) * nd * w];
+                for x in 0..w {
+                    let d = &mut dst[x * nd..(x + 1) * nd];
+                    d.copy_from_slice(&raw[x * nd..(x + 1) * nd]);
+                    for xx in x.saturating_sub(shift)..=(x + shift).min(w - 1) {
+                        if xx == x {
+                            continue;
+                        }
+                        let src = &raw[xx * nd..(xx + 1) * nd];
+                        for (a8, b8) in d.chunks_exact_mut(LANES).zip(src.chunks_exact(LANES)) {
+                            if let (Ok(a8), Ok(b8)) = (a8.try_into(), b8.try_into()) {
+                                max_into(a8, b8);
+                            }
+                        }
+                    }
                 }
             }
-            for x in r..w - r {
-                // acc = Σ col[x − r ..= x + r]
-                let enter = &col[(x + r) * nd..(x + r + 1) * nd];
-                if x > r {
-                    let leave = &col[(x - r - 1) * nd..(x - r) * nd];
-                    for ((a, e), l) in acc.iter_mut().zip(enter).zip(leave) {
-                        *a += e - l;
+            // Emit every band row whose neighbourhood of rows is complete.
+            while next_out < y_end
+                && next_out <= h - 1 - r
+                && (next_out + shift <= yc || yc == last)
+            {
+                let y = next_out;
+                next_out += 1;
+                let scores: &[f32] = if shift > 0 {
+                    comb.fill(NO_SCORE);
+                    for q in y.saturating_sub(shift).max(first)..=(y + shift).min(last) {
+                        let s = q % depth;
+                        debug_assert_eq!(ring_row[s], q);
+                        let src = &ring[s * nd * w..(s + 1) * nd * w];
+                        for (a8, b8) in comb.chunks_exact_mut(LANES).zip(src.chunks_exact(LANES)) {
+                            if let (Ok(a8), Ok(b8)) = (a8.try_into(), b8.try_into()) {
+                                max_into(a8, b8);
+                            }
+                        }
                     }
+                    &comb
                 } else {
-                    for (a, e) in acc.iter_mut().zip(enter) {
-                        *a += e;
+                    &ring[(y % depth) * nd * w..(y % depth + 1) * nd * w]
+                };
+                self.winners(y, scores, &mut left_k, &mut right_val, &mut right_k);
+                let out_row = &mut out_band[(y - y_begin) * w..(y - y_begin + 1) * w];
+                self.decide_row(scores, &left_k, &right_k, y * w, out_row);
+            }
+        }
+    }
+
+    /// NCC of every (x, d) of row `y` from the column sums `col` (NO_SCORE where not
+    /// evaluated).
+    #[inline(always)]
+    fn score_row(&self, y: usize, col: &[f32], acc: &mut [f32], score: &mut [f32]) {
+        let (w, r, nd) = (self.w, self.r, self.g.stride);
+        let row = y * w;
+        let sr = &self.sum_r_rev[y * self.g.padded..(y + 1) * self.g.padded];
+        let ir = &self.inv_r_rev[y * self.g.padded..(y + 1) * self.g.padded];
+        score.fill(NO_SCORE);
+        acc.fill(0.0);
+        for xx in 0..2 * r {
+            for (a, c) in acc.iter_mut().zip(&col[xx * nd..(xx + 1) * nd]) {
+                *a += c;
+            }
+        }
+        for x in r..w - r {
+            // acc = Σ col[x − r ..= x + r]
+            let enter = &col[(x + r) * nd..(x + r + 1) * nd];
+            if x > r {
+                let leave = &col[(x - r - 1) * nd..(x - r) * nd];
+                for ((a8, e8), l8) in acc
+                    .chunks_exact_mut(LANES)
+                    .zip(enter.chunks_exact(LANES))
+                    .zip(leave.chunks_exact(LANES))
+                {
+                    if let (Ok(a8), Ok(e8), Ok(l8)) = (a8.try_into(), e8.try_into(), l8.try_into())
+                    {
+                        add_difference(a8, e8, l8);
                     }
                 }
-                let s = &mut score[x * nd..(x + 1) * nd];
-                s.fill(NO_SCORE);
-                let il = self.inv_l[row + x];
-                let (lo, hi) = self.allowed(row + x);
-                if il == 0.0 || lo > hi {
-                    continue;
-                }
-                let sl = self.sum_l[row + x];
-                let base = self.g.base(x);
-                let n = self.n;
-                for (((sk, &ak), &srk), &irk) in s[lo..=hi]
-                    .iter_mut()
-                    .zip(&acc[lo..=hi])
-                    .zip(&sr[base + lo..=base + hi])
-                    .zip(&ir[base + lo..=base + hi])
-                {
-                    let v = (n * ak - sl * srk) * il * irk;
-                    *sk = if irk > 0.0 { v } else { NO_SCORE };
-                }
-                // Winner-take-all, left view and (scattered) right view.
-                let (kbest, _) = lane_argmax(&s[lo..=hi]);
-                left_k[x] = (lo + kbest) as u32;
-                let rv = &mut right_val[base + lo..=base + hi];
-                let rk = &mut right_k[base + lo..=base + hi];
-                for (j, ((&v, rvj), rkj)) in s[lo..=hi].iter().zip(rv).zip(rk).enumerate() {
-                    let take = v > *rvj;
-                    *rvj = if take { v } else { *rvj };
-                    *rkj = if take { (lo + j) as u32 } else { *rkj };
+            } else {
+                for (a, e) in acc.iter_mut().zip(enter) {
+                    *a += e;
                 }
             }
-            let out_row = &mut out_band[(y - y_begin) * w..(y - y_begin + 1) * w];
-            self.decide_row(&score, &left_k, &right_k, row, out_row);
+            let il = self.inv_l[row + x];
+            let (lo, hi) = self.allowed(row + x);
+            if il == 0.0 || lo > hi {
+                continue;
+            }
+            let sl = self.sum_l[row + x];
+            let base = self.g.base(x);
+            let n = self.n;
+            let s = &mut score[x * nd..(x + 1) * nd];
+            for (((sk, &ak), &srk), &irk) in s[lo..=hi]
+                .iter_mut()
+                .zip(&acc[lo..=hi])
+                .zip(&sr[base + lo..=base + hi])
+                .zip(&ir[base + lo..=base + hi])
+            {
+                let v = (n * ak - sl * srk) * il * irk;
+                *sk = if irk > 0.0 { v } else { NO_SCORE };
+            }
+        }
+    }
+
+    /// Winner-take-all of row `y`: left winners per x, right winners scattered per
+    /// right pixel.
+    #[inline(always)]
+    fn winners(
+        &self,
+        y: usize,
+        scores: &[f32],
+        left_k: &mut [u32],
+        right_val: &mut [f32],
+        right_k: &mut [u32],
+    ) {
+        let nd = self.g.stride;
+        right_val.fill(NO_SCORE);
+        right_k.fill(u32::MAX);
+        left_k.fill(u32::MAX);
+        for x in 0..self.w {
+            let (lo, hi) = self.allowed(y * self.w + x);
+            if lo > hi {
+                continue;
+            }
+            let s = &scores[x * nd..(x + 1) * nd];
+            let (kbest, vbest) = lane_argmax(&s[lo..=hi]);
+            if vbest <= NO_SCORE {
+                continue;
+            }
+            left_k[x] = (lo + kbest) as u32;
+            let base = self.g.base(x);
+            let rv = &mut right_val[base + lo..=base + hi];
+            let rk = &mut right_k[base + lo..=base + hi];
+            for (j, ((&v, rvj), rkj)) in s[lo..=hi].iter().zip(rv).zip(rk).enumerate() {
+                let take = v > *rvj;
+                *rvj = if take { v } else { *rvj };
+                *rkj = if take { (lo + j) as u32 } else { *rkj };
+            }
         }
     }
 
@@ -434,7 +575,7 @@ impl Context<'_> {
         row: usize,
         out_row: &mut [f32],
     ) {
-        let nd = self.g.nd;
+        let nd = self.g.stride;
         let o = self.options;
         for (x, &k) in left_k.iter().enumerate() {
             if k == u32::MAX {
@@ -485,8 +626,52 @@ impl Context<'_> {
     }
 }
 
+/// Horizontal Sobel derivative of the rounded grey levels, clipped to ±`cap` and
+/// rounded (integers, so window sums stay exact). Clipping bounds the weight a strong
+/// edge (typically the occluding contour itself) has in a window.
+fn sobel_x_clipped(img: &GreyImage, cap: f32) -> Vec<f32> {
+    let (w, h) = (img.width, img.height);
+    let g: Vec<f32> = img.data.iter().map(|v| v.round()).collect();
+    let mut out = vec![0.0f32; w * h];
+    if w < 3 || h < 3 {
+        return out;
+    }
+    for y in 1..h - 1 {
+        for x in 1..w - 1 {
+            let at = |dx: usize, dy: usize| g[(y + dy - 1) * w + x + dx - 1];
+            let v = (at(2, 0) - at(0, 0)) + 2.0 * (at(2, 1) - at(0, 1)) + (at(2, 2) - at(0, 2));
+            out[y * w + x] = (v / 4.0).round().clamp(-cap, cap);
+        }
+    }
+    out
+}
+
 /// Lanes of the vectorisable reductions below.
 const LANES: usize = 8;
+
+/// `c += l r`, one vector of lanes (separate references let the compiler vectorise).
+#[inline(always)]
+fn add_scaled(c: &mut [f32; LANES], l: f32, r: &[f32; LANES]) {
+    for i in 0..LANES {
+        c[i] += l * r[i];
+    }
+}
+
+/// `a += e − l`, one vector of lanes.
+#[inline(always)]
+fn add_difference(a: &mut [f32; LANES], e: &[f32; LANES], l: &[f32; LANES]) {
+    for i in 0..LANES {
+        a[i] += e[i] - l[i];
+    }
+}
+
+/// `a = max(a, b)`, one vector of lanes.
+#[inline(always)]
+fn max_into(a: &mut [f32; LANES], b: &[f32; LANES]) {
+    for i in 0..LANES {
+        a[i] = if b[i] > a[i] { b[i] } else { a[i] };
+    }
+}
 
 /// Largest value of a slice (`NO_SCORE` when empty), in a form that vectorises.
 #[inline(always)]
