@@ -111,3 +111,46 @@ fn trinocular_cloud_lies_on_the_true_surface() {
         assert!(within >= 0.9, "{:.3} of points within 1 cm", within);
     }
 }
+
+#[test]
+fn predicted_body_bounds_replace_masks() {
+    // Without masks, disparity bounds from a predicted surface (here the true mesh of the
+    // frame, ±2 cm) keep the matching on the body.
+    let dir = capture_dir();
+    let capture = Capture::open(&dir).unwrap();
+    let frame = capture.load_frame("000000").unwrap();
+    let sizes: Vec<(usize, usize)> = frame
+        .images
+        .iter()
+        .map(|i| (i.width() as usize, i.height() as usize))
+        .collect();
+    let rig = StereoRig::reference_pairs(capture.calibration(), &sizes, "01").unwrap();
+    let mesh = read_mesh(&dir.join("gt/meshes/000000.ply")).unwrap();
+    // Densify the prediction with triangle centroids.
+    let mut samples = mesh.vertices.clone();
+    for t in &mesh.triangles {
+        let [a, b, c] = t.map(|i| mesh.vertices[i as usize].coords);
+        samples.push(Point3::from((a + b + c) / 3.0));
+    }
+    let bounds: Vec<_> = rig
+        .pairs()
+        .iter()
+        .map(|(_, _, rect)| rect.bounds_from_points(&samples, 0.02, 2))
+        .collect();
+    let options = CloudOptions {
+        use_masks: false,
+        ..CloudOptions::default()
+    };
+    let (points, _) = rig.cloud_within(&frame, &options, Some(&bounds)).unwrap();
+    let d = distances(&points, &mesh.vertices, &mesh.triangles);
+    let within = d.iter().filter(|&&v| v <= 0.01).count() as f64 / d.len().max(1) as f64;
+    println!(
+        "predicted bounds, no masks: {} points, {:.1} % within 1 cm",
+        points.len(),
+        100.0 * within
+    );
+    assert!(points.len() > 5000, "{}", points.len());
+    assert!(within >= 0.85, "{within:.3}");
+    let wrong = vec![bounds[0].clone()];
+    assert!(rig.cloud_within(&frame, &options, Some(&wrong)).is_err());
+}

@@ -348,6 +348,36 @@ impl Context<'_> {
         }
     }
 
+    /// Adds row `y_in`'s products and removes row `y_out`'s in one pass (exact: all
+    /// terms are integers below 2²⁴).
+    #[inline(always)]
+    fn slide_rows(&self, col: &mut [f32], y_in: usize, y_out: usize) {
+        let nd = self.g.stride;
+        let (w, p) = (self.w, self.g.padded);
+        let (l_in, l_out) = (
+            &self.lc[y_in * w..(y_in + 1) * w],
+            &self.lc[y_out * w..(y_out + 1) * w],
+        );
+        let (r_in, r_out) = (
+            &self.rc_rev[y_in * p..(y_in + 1) * p],
+            &self.rc_rev[y_out * p..(y_out + 1) * p],
+        );
+        for x in 0..w {
+            let base = self.g.base(x);
+            let (a, b) = (l_in[x], l_out[x]);
+            let c = &mut col[x * nd..(x + 1) * nd];
+            for ((c8, ri), ro) in c
+                .chunks_exact_mut(LANES)
+                .zip(r_in[base..base + nd].chunks_exact(LANES))
+                .zip(r_out[base..base + nd].chunks_exact(LANES))
+            {
+                if let (Ok(c8), Ok(ri), Ok(ro)) = (c8.try_into(), ri.try_into(), ro.try_into()) {
+                    slide_lanes(c8, a, ri, b, ro);
+                }
+            }
+        }
+    }
+
     /// Disparity index range allowed at left pixel `i` (empty when lo > hi).
     #[inline(always)]
     fn allowed(&self, i: usize) -> (usize, usize) {
@@ -413,8 +443,7 @@ impl Context<'_> {
                     self.add_row(&mut col, yy, 1.0);
                 }
             } else {
-                self.add_row(&mut col, yc + r, 1.0);
-                self.add_row(&mut col, yc - r - 1, -1.0);
+                self.slide_rows(&mut col, yc + r, yc - r - 1);
             }
             let slot = yc % depth;
             ring_row[slot] = yc;
@@ -654,6 +683,14 @@ const LANES: usize = 8;
 fn add_scaled(c: &mut [f32; LANES], l: f32, r: &[f32; LANES]) {
     for i in 0..LANES {
         c[i] += l * r[i];
+    }
+}
+
+/// `c += a ri − b ro`, one vector of lanes.
+#[inline(always)]
+fn slide_lanes(c: &mut [f32; LANES], a: f32, ri: &[f32; LANES], b: f32, ro: &[f32; LANES]) {
+    for i in 0..LANES {
+        c[i] += a * ri[i] - b * ro[i];
     }
 }
 

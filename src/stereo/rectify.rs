@@ -19,6 +19,7 @@
 use image::GrayImage;
 use nalgebra::{Matrix3, Point2, Point3, Rotation3, Vector3};
 
+use super::ncc::DisparityBounds;
 use super::{GreyImage, StereoError};
 use crate::camera::Camera;
 
@@ -313,6 +314,54 @@ impl RectifiedPair {
             z,
         );
         self.left_centre + self.rotation.inverse() * x
+    }
+
+    /// Per-pixel disparity bounds from a predicted surface (e.g. the body model of the
+    /// previous frame, sampled as world points): each point is splatted into the
+    /// rectified left image over a (2 `radius_px` + 1)² square, and every pixel gets the
+    /// disparities of the depths it received, widened by `margin_m` metres on both
+    /// sides. Pixels no point reaches are excluded from matching.
+    pub fn bounds_from_points(
+        &self,
+        points: &[Point3<f64>],
+        margin_m: f64,
+        radius_px: usize,
+    ) -> DisparityBounds {
+        let (w, h) = (self.width, self.height);
+        let mut near = vec![f64::INFINITY; w * h];
+        let mut far = vec![f64::NEG_INFINITY; w * h];
+        for p in points {
+            let x = self.rotation * (p - self.left_centre);
+            if x.z <= 0.0 {
+                continue;
+            }
+            let u = self.focal * x.x / x.z + self.cx;
+            let v = self.focal * x.y / x.z + self.cy;
+            if !(u.is_finite() && v.is_finite()) {
+                continue;
+            }
+            let (u, v, r) = (u.round() as i64, v.round() as i64, radius_px as i64);
+            for yy in (v - r).max(0)..=(v + r).min(h as i64 - 1) {
+                for xx in (u - r).max(0)..=(u + r).min(w as i64 - 1) {
+                    let i = yy as usize * w + xx as usize;
+                    near[i] = near[i].min(x.z);
+                    far[i] = far[i].max(x.z);
+                }
+            }
+        }
+        let mut bounds = DisparityBounds::uniform(w, h, 0.0, 0.0);
+        for i in 0..w * h {
+            if near[i] > far[i] {
+                bounds.min[i] = f32::INFINITY;
+                bounds.max[i] = f32::NEG_INFINITY;
+                continue;
+            }
+            let z_far = far[i] + margin_m;
+            let z_near = (near[i] - margin_m).max(1e-6);
+            bounds.min[i] = self.disparity_at_depth(z_far).floor() as f32;
+            bounds.max[i] = self.disparity_at_depth(z_near).ceil() as f32;
+        }
+        bounds
     }
 
     /// Depth (metres, along the common viewing axis) of a world point.

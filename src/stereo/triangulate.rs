@@ -155,12 +155,32 @@ impl StereoRig {
         frame: &Frame,
         options: &CloudOptions,
     ) -> Result<(Vec<Point3<f64>>, Vec<PairReport>), StereoError> {
+        self.cloud_within(frame, options, None)
+    }
+
+    /// [`StereoRig::cloud`] with extra per-pair disparity bounds (one per pair, in the
+    /// pair's rectified left image, e.g. from [`RectifiedPair::bounds_from_points`] on the
+    /// predicted body): they are intersected with the depth range and the masks.
+    pub fn cloud_within(
+        &self,
+        frame: &Frame,
+        options: &CloudOptions,
+        predicted: Option<&[DisparityBounds]>,
+    ) -> Result<(Vec<Point3<f64>>, Vec<PairReport>), StereoError> {
+        if let Some(p) = predicted
+            && p.len() != self.pairs.len()
+        {
+            return Err(StereoError::BadOption {
+                option: "predicted",
+                message: format!("{} bounds for {} pairs", p.len(), self.pairs.len()),
+            });
+        }
         let greys: Vec<GreyImage> = frame.images.iter().map(GreyImage::from_rgb).collect();
         let masks = frame.masks.as_ref().filter(|_| options.use_masks);
         let mut points = Vec::new();
         let mut reports = Vec::new();
         let mut per_pair = Vec::with_capacity(self.pairs.len());
-        for (l, r, rect) in &self.pairs {
+        for (pair_index, (l, r, rect)) in self.pairs.iter().enumerate() {
             let (Some(gl), Some(gr)) = (greys.get(*l), greys.get(*r)) else {
                 return Err(StereoError::BadOption {
                     option: "frame",
@@ -214,6 +234,19 @@ impl StereoRig {
                     if !inside {
                         bounds.exclude(i % rect.width, i / rect.width);
                     }
+                }
+            }
+            if let Some(p) = predicted {
+                let extra = &p[pair_index];
+                if (extra.width, extra.height) != (rect.width, rect.height) {
+                    return Err(StereoError::BoundsSize {
+                        expected: (rect.width, rect.height),
+                        got: (extra.width, extra.height),
+                    });
+                }
+                for i in 0..bounds.min.len() {
+                    bounds.min[i] = bounds.min[i].max(extra.min[i]);
+                    bounds.max[i] = bounds.max[i].min(extra.max[i]);
                 }
             }
             let disparity = match_rectified(&left, &right, &matching, Some(&bounds))?;
