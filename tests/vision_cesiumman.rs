@@ -7,7 +7,7 @@ use nalgebra::{Point3, Vector3};
 use rayon::prelude::*;
 use softcap::capture::Capture;
 use softcap::io::ply::read_mesh;
-use softcap::stereo::{CloudOptions, MatchOptions, StereoRig};
+use softcap::stereo::{CloudOptions, StereoRig};
 
 fn capture_dir() -> PathBuf {
     PathBuf::from(env!("CARGO_MANIFEST_DIR"))
@@ -78,7 +78,6 @@ fn trinocular_cloud_lies_on_the_true_surface() {
     let capture = Capture::open(&dir).unwrap();
     assert_eq!(capture.calibration().names, ["01", "02", "03"]);
     let options = CloudOptions {
-        matching: MatchOptions::default(),
         depth_range: Some((2.0, 3.6)),
         ..CloudOptions::default()
     };

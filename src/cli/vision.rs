@@ -11,34 +11,53 @@ use softcap::io::pfm::write_pfm;
 use softcap::io::ply::write_points;
 use softcap::stereo::{CloudOptions, GreyImage, MatchOptions, StereoRig, match_rectified};
 
-/// Matching options shared by both commands.
+/// Matching options shared by both commands; each overrides the command's preset.
 #[derive(Args)]
 pub struct MatchArgs {
     /// Half-size of the correlation window (window = 2r+1 pixels).
-    #[arg(long, default_value_t = MatchOptions::default().window_radius)]
-    window_radius: usize,
+    #[arg(long)]
+    window_radius: Option<usize>,
     /// Smallest accepted NCC score.
-    #[arg(long, default_value_t = MatchOptions::default().min_ncc)]
-    min_ncc: f32,
+    #[arg(long)]
+    min_ncc: Option<f32>,
     /// Uniqueness margin (0 disables).
-    #[arg(long, default_value_t = MatchOptions::default().uniqueness)]
-    uniqueness: f32,
-    /// Smallest grey-level standard deviation of a window.
-    #[arg(long, default_value_t = MatchOptions::default().min_texture)]
-    min_texture: f32,
+    #[arg(long)]
+    uniqueness: Option<f32>,
+    /// Smallest standard deviation of a window's signal.
+    #[arg(long)]
+    min_texture: Option<f32>,
+    /// Shiftable-window radius, pixels (0 = centred windows only).
+    #[arg(long)]
+    window_shift: Option<usize>,
+    /// Clip of the Sobel prefilter (0 = correlate grey levels).
+    #[arg(long)]
+    prefilter_cap: Option<f32>,
 }
 
 impl MatchArgs {
-    fn options(&self, min_disparity: i32, max_disparity: i32) -> MatchOptions {
-        MatchOptions {
-            window_radius: self.window_radius,
-            min_disparity,
-            max_disparity,
-            min_ncc: self.min_ncc,
-            uniqueness: self.uniqueness,
-            min_texture: self.min_texture,
-            ..MatchOptions::default()
+    fn options(&self, base: MatchOptions, min_disparity: i32, max_disparity: i32) -> MatchOptions {
+        let mut o = base;
+        o.min_disparity = min_disparity;
+        o.max_disparity = max_disparity;
+        if let Some(v) = self.window_radius {
+            o.window_radius = v;
         }
+        if let Some(v) = self.min_ncc {
+            o.min_ncc = v;
+        }
+        if let Some(v) = self.uniqueness {
+            o.uniqueness = v;
+        }
+        if let Some(v) = self.min_texture {
+            o.min_texture = v;
+        }
+        if let Some(v) = self.window_shift {
+            o.window_shift = v;
+        }
+        if let Some(v) = self.prefilter_cap {
+            o.prefilter_cap = v;
+        }
+        o
     }
 }
 
@@ -100,7 +119,9 @@ fn grey(path: &PathBuf) -> anyhow::Result<GreyImage> {
 pub fn disparity(args: DisparityArgs) -> anyhow::Result<()> {
     let left = grey(&args.left)?;
     let right = grey(&args.right)?;
-    let options = args.matching.options(args.min_disp, args.max_disp - 1);
+    let options = args
+        .matching
+        .options(MatchOptions::default(), args.min_disp, args.max_disp - 1);
     let disp = match_rectified(&left, &right, &options, None).with_context(|| {
         format!(
             "matching {} against {}",
@@ -129,7 +150,9 @@ pub fn stereo(args: StereoArgs) -> anyhow::Result<()> {
         _ => bail!("give both --near and --far, or neither"),
     };
     let options = CloudOptions {
-        matching: args.matching.options(0, args.max_disp - 1),
+        matching: args
+            .matching
+            .options(MatchOptions::textured_surface(), 0, args.max_disp - 1),
         depth_range,
         use_masks: !args.no_masks,
         ..CloudOptions::default()

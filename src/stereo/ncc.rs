@@ -15,10 +15,12 @@
 //! integer in `f32` (≤ 2²⁴ for windows up to 15×15): results do not depend on how rows are
 //! split into bands, hence not on the thread schedule.
 //!
-//! The matched signal is, by default, the horizontal Sobel derivative clipped to ±8
-//! grey levels per pixel (OpenCV's block-matcher prefilter): clipping keeps the occluding
-//! contour, usually the strongest edge in a window, from dominating the correlation,
-//! which halves the errors next to depth edges on the Middlebury pairs. Windows are
+//! The matched signal is, by default, the horizontal Sobel derivative clipped to ±2
+//! grey levels per pixel (OpenCV's block-matcher prefilter, with a much lower cap):
+//! clipping keeps the occluding contour, usually the strongest edge in a window, from
+//! dominating the correlation, which halves the errors next to depth edges on the
+//! Middlebury pairs. [`MatchOptions::textured_surface`] instead correlates grey levels,
+//! which is more precise below a pixel on a textured body. Windows are
 //! *shiftable* (Fusiello et al. 1997's multiple windows, in max form): the score of
 //! (x, y, d) is the best NCC among the windows centred within `window_shift` pixels, so
 //! that near a depth edge one window can lie on a single surface.
@@ -46,7 +48,7 @@ const MAX_RADIUS: usize = 7;
 /// Tunables of [`match_rectified`].
 #[derive(Debug, Clone, PartialEq)]
 pub struct MatchOptions {
-    /// Half-size r of the square correlation window (window = 2r+1 pixels). Default 3.
+    /// Half-size r of the square correlation window (window = 2r+1 pixels). Default 4.
     pub window_radius: usize,
     /// Smallest disparity searched, pixels. Default 0.
     pub min_disparity: i32,
@@ -74,17 +76,36 @@ pub struct MatchOptions {
     pub window_shift: usize,
     /// When > 0, match the horizontal Sobel derivative (scaled by 1/4, i.e. grey levels
     /// per pixel) clipped to ±this value instead of the grey levels, as OpenCV's block
-    /// matcher does (`preFilterCap`); 0 matches grey levels. Default 8.
+    /// matcher does (`preFilterCap`); 0 matches grey levels. Default 2 (a nearly
+    /// ternary edge signal, which gave the fewest errors next to depth edges on the
+    /// Middlebury pairs).
     pub prefilter_cap: f32,
     /// Uniqueness margin u: a winner with cost c = 1 − NCC is rejected when another
     /// disparity (not adjacent to it) costs less than c (1 + u). Default 0.1; 0 disables.
     pub uniqueness: f32,
 }
 
+impl MatchOptions {
+    /// For captures of a densely textured surface (a body with a painted or printed
+    /// pattern, as in the paper): grey-level NCC on 7×7 centred windows, which keeps the
+    /// best sub-pixel precision (depth precision is what a 1 cm surface target needs),
+    /// with a stricter uniqueness margin and texture threshold.
+    pub fn textured_surface() -> Self {
+        MatchOptions {
+            window_radius: 3,
+            min_texture: 2.0,
+            uniqueness: 0.5,
+            window_shift: 0,
+            prefilter_cap: 0.0,
+            ..MatchOptions::default()
+        }
+    }
+}
+
 impl Default for MatchOptions {
     fn default() -> Self {
         MatchOptions {
-            window_radius: 3,
+            window_radius: 4,
             min_disparity: 0,
             max_disparity: 64,
             min_ncc: 0.5,
@@ -95,7 +116,7 @@ impl Default for MatchOptions {
             subpixel: true,
             uniqueness: 0.1,
             window_shift: 1,
-            prefilter_cap: 8.0,
+            prefilter_cap: 2.0,
         }
     }
 }

@@ -30,7 +30,8 @@ const RANGE_MARGIN: f64 = 2.0;
 #[derive(Debug, Clone, PartialEq)]
 pub struct CloudOptions {
     /// Matching options; with `depth_range` set, its disparity range is replaced by the
-    /// one the depth range implies for each pair.
+    /// one the depth range implies for each pair. Default
+    /// [`MatchOptions::textured_surface`].
     pub matching: MatchOptions,
     /// Depth range (near, far) in metres along each pair's viewing axis. Default none.
     pub depth_range: Option<(f64, f64)>,
@@ -45,7 +46,7 @@ pub struct CloudOptions {
     pub hull_slack: usize,
     /// Cross-check of pairs that share a left camera, metres: a point is dropped when
     /// another pair has points at the same left-camera pixel (±1 px) but none within
-    /// this depth difference. Points that no other pair saw are kept. Default 0.02;
+    /// this depth difference. Points that no other pair saw are kept. Default 0.01;
     /// `None` disables.
     pub pair_agreement: Option<f64>,
 }
@@ -53,12 +54,12 @@ pub struct CloudOptions {
 impl Default for CloudOptions {
     fn default() -> Self {
         CloudOptions {
-            matching: MatchOptions::default(),
+            matching: MatchOptions::textured_surface(),
             depth_range: None,
             use_masks: true,
             mask_erosion: 4,
             hull_slack: 1,
-            pair_agreement: Some(0.02),
+            pair_agreement: Some(0.01),
         }
     }
 }
