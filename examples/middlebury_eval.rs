@@ -244,6 +244,9 @@ fn main() -> Result<(), String> {
         if let Some(v) = num("--prefilter-cap") {
             options.prefilter_cap = v;
         }
+        if let Some(v) = num("--presmooth") {
+            options.presmooth = v > 0.0;
+        }
         if let Some(v) = num("--window-shift") {
             options.window_shift = v as usize;
         }

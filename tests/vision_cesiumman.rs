@@ -1,5 +1,6 @@
 //! Trinocular stereo on the rendered CesiumMan capture: the merged cloud must lie on the
-//! true (ground-truth) skin surface.
+//! true (ground-truth) skin surface. Frame 000011 is the worst of the 30 frames (see
+//! `examples/trinocular_eval.rs` for all of them).
 
 use std::path::PathBuf;
 
@@ -82,7 +83,7 @@ fn trinocular_cloud_lies_on_the_true_surface() {
         ..CloudOptions::default()
     };
     let mut rig = None;
-    for frame_name in ["000000", "000015"] {
+    for frame_name in ["000000", "000011"] {
         let frame = capture.load_frame(frame_name).unwrap();
         let sizes: Vec<(usize, usize)> = frame
             .images

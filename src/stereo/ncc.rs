@@ -80,6 +80,10 @@ pub struct MatchOptions {
     /// ternary edge signal, which gave the fewest errors next to depth edges on the
     /// Middlebury pairs).
     pub prefilter_cap: f32,
+    /// Smooth both images with the 3×3 binomial kernel before matching (suppresses
+    /// sensor noise and JPEG artefacts; improves sub-pixel precision on fine texture).
+    /// Default false.
+    pub presmooth: bool,
     /// Uniqueness margin u: a winner with cost c = 1 − NCC is rejected when another
     /// disparity (not adjacent to it) costs less than c (1 + u). Default 0.1; 0 disables.
     pub uniqueness: f32,
@@ -97,6 +101,7 @@ impl MatchOptions {
             uniqueness: 0.5,
             window_shift: 0,
             prefilter_cap: 0.0,
+            presmooth: true,
             ..MatchOptions::default()
         }
     }
@@ -117,6 +122,7 @@ impl Default for MatchOptions {
             uniqueness: 0.1,
             window_shift: 1,
             prefilter_cap: 2.0,
+            presmooth: false,
         }
     }
 }
@@ -239,6 +245,13 @@ pub fn match_rectified(
             data: out,
         });
     }
+    let smoothed;
+    let (left, right) = if options.presmooth {
+        smoothed = (binomial_3x3(left), binomial_3x3(right));
+        (&smoothed.0, &smoothed.1)
+    } else {
+        (left, right)
+    };
     let (lc, rc) = if options.prefilter_cap > 0.0 {
         (
             sobel_x_clipped(left, options.prefilter_cap),
@@ -674,6 +687,26 @@ impl Context<'_> {
             out_row[x] = disparity;
         }
     }
+}
+
+/// The image convolved with the 3×3 binomial kernel (1 2 1)ᵀ(1 2 1)/16; the border
+/// rows and columns are kept.
+fn binomial_3x3(img: &GreyImage) -> GreyImage {
+    let (w, h) = (img.width, img.height);
+    let mut out = img.clone();
+    if w < 3 || h < 3 {
+        return out;
+    }
+    for y in 1..h - 1 {
+        for x in 1..w - 1 {
+            let at = |dx: usize, dy: usize| img.data[(y + dy - 1) * w + x + dx - 1];
+            let top = at(0, 0) + 2.0 * at(1, 0) + at(2, 0);
+            let mid = at(0, 1) + 2.0 * at(1, 1) + at(2, 1);
+            let bottom = at(0, 2) + 2.0 * at(1, 2) + at(2, 2);
+            out.data[y * w + x] = (top + 2.0 * mid + bottom) / 16.0;
+        }
+    }
+    out
 }
 
 /// Horizontal Sobel derivative of the rounded grey levels, clipped to ±`cap` and
