@@ -21,9 +21,11 @@
 //! dominating the correlation, which halves the errors next to depth edges on the
 //! Middlebury pairs. [`MatchOptions::textured_surface`] instead correlates grey levels,
 //! which is more precise below a pixel on a textured body. Windows are
-//! *shiftable* (Fusiello et al. 1997's multiple windows, in max form): the score of
-//! (x, y, d) is the best NCC among the windows centred within `window_shift` pixels, so
-//! that near a depth edge one window can lie on a single surface.
+//! *shiftable* along the row (Fusiello et al. 1997's multiple windows, in max form): the
+//! score of (x, y, d) is the best NCC among the windows centred within `window_shift`
+//! pixels on the same row, so that near a depth edge one window can lie on a single
+//! surface. (Shifting across rows as well was measured: more coverage, but more errors
+//! and a third more time.)
 //!
 //! Decisions per pixel: winner-take-all over the allowed disparities; parabola through
 //! the NCC at d−1, d, d+1 for the sub-pixel offset; rejection when the window's grey-level
@@ -69,10 +71,10 @@ pub struct MatchOptions {
     pub speckle_range: f32,
     /// Parabola sub-pixel refinement. Default true.
     pub subpixel: bool,
-    /// Shiftable windows: the score of (x, y, d) is the best NCC of the windows
-    /// centred within this many pixels of (x, y) (in x and y), so that near a depth edge
-    /// some window lies on one surface only (less "foreground fattening"). 0 disables.
-    /// Default 1.
+    /// Shiftable windows along the row: the score of (x, y, d) is the best NCC of the
+    /// windows centred on (x ± s, y), s ≤ this many pixels, so that next to a depth edge
+    /// (across which the disparity jumps along the row) some window lies on one surface
+    /// only: less "foreground fattening". 0 disables. Default 1.
     pub window_shift: usize,
     /// When > 0, match the horizontal Sobel derivative (scaled by 1/4, i.e. grey levels
     /// per pixel) clipped to ±this value instead of the grey levels, as OpenCV's block
@@ -452,46 +454,36 @@ impl Context<'_> {
     fn band_generic(&self, y_begin: usize, out_band: &mut [f32]) {
         let (w, h, r, nd) = (self.w, self.h, self.r, self.g.stride);
         let shift = self.options.window_shift;
-        let depth = 2 * shift + 1;
         let y_end = (y_begin + BAND_ROWS).min(h);
-        // Rows whose scores are needed: the band's rows ± the window shift, inside the
-        // rows where a window fits.
-        let first = y_begin.saturating_sub(shift).max(r);
-        let last = (y_end - 1 + shift).min(h - 1 - r);
+        // Rows where a window fits.
+        let first = y_begin.max(r);
+        let last = (y_end - 1).min(h - 1 - r);
         if first > last {
             return;
         }
         let mut col = vec![0.0f32; nd * w];
-        let mut raw = vec![NO_SCORE; nd * w];
-        let mut ring = vec![NO_SCORE; depth * nd * w];
-        let mut ring_row = vec![usize::MAX; depth];
-        let mut comb = vec![NO_SCORE; if shift > 0 { nd * w } else { 0 }];
+        let mut raw = vec![NO_SCORE; if shift > 0 { nd * w } else { 0 }];
+        let mut scores = vec![NO_SCORE; nd * w];
         let mut acc = vec![0.0f32; nd];
         let mut right_val = vec![NO_SCORE; self.g.padded];
         let mut right_k = vec![u32::MAX; self.g.padded];
         let mut left_k = vec![u32::MAX; w];
-        let mut next_out = y_begin.max(r);
-        for yc in first..=last {
-            if yc == first {
-                for yy in yc - r..=yc + r {
+        for y in first..=last {
+            if y == first {
+                for yy in y - r..=y + r {
                     self.add_row(&mut col, yy, 1.0);
                 }
             } else {
-                self.slide_rows(&mut col, yc + r, yc - r - 1);
+                self.slide_rows(&mut col, y + r, y - r - 1);
             }
-            let slot = yc % depth;
-            ring_row[slot] = yc;
-            let target = if shift > 0 {
-                &mut raw[..]
+            if shift == 0 {
+                self.score_row(y, &col, &mut acc, &mut scores);
             } else {
-                &mut ring[slot * nd * w..(slot + 1) * nd * w]
-            };
-            self.score_row(yc, &col, &mut acc, target);
-            if shift > 0 {
-                // Horizontal part of the shiftable window: max over x ± shift.
-                let dst = &mut ring[slot * nd * w..(slot + 1) * nd * w];
+                self.score_row(y, &col, &mut acc, &mut raw);
+                // Shiftable window along the row: best score of the windows centred
+                // within ± shift pixels.
                 for x in 0..w {
-                    let d = &mut dst[x * nd..(x + 1) * nd];
+                    let d = &mut scores[x * nd..(x + 1) * nd];
                     d.copy_from_slice(&raw[x * nd..(x + 1) * nd]);
                     for xx in x.saturating_sub(shift)..=(x + shift).min(w - 1) {
                         if xx == x {
@@ -506,33 +498,9 @@ impl Context<'_> {
                     }
                 }
             }
-            // Emit every band row whose neighbourhood of rows is complete.
-            while next_out < y_end
-                && next_out <= h - 1 - r
-                && (next_out + shift <= yc || yc == last)
-            {
-                let y = next_out;
-                next_out += 1;
-                let scores: &[f32] = if shift > 0 {
-                    comb.fill(NO_SCORE);
-                    for q in y.saturating_sub(shift).max(first)..=(y + shift).min(last) {
-                        let s = q % depth;
-                        debug_assert_eq!(ring_row[s], q);
-                        let src = &ring[s * nd * w..(s + 1) * nd * w];
-                        for (a8, b8) in comb.chunks_exact_mut(LANES).zip(src.chunks_exact(LANES)) {
-                            if let (Ok(a8), Ok(b8)) = (a8.try_into(), b8.try_into()) {
-                                max_into(a8, b8);
-                            }
-                        }
-                    }
-                    &comb
-                } else {
-                    &ring[(y % depth) * nd * w..(y % depth + 1) * nd * w]
-                };
-                self.winners(y, scores, &mut left_k, &mut right_val, &mut right_k);
-                let out_row = &mut out_band[(y - y_begin) * w..(y - y_begin + 1) * w];
-                self.decide_row(scores, &left_k, &right_k, y * w, out_row);
-            }
+            self.winners(y, &scores, &mut left_k, &mut right_val, &mut right_k);
+            let out_row = &mut out_band[(y - y_begin) * w..(y - y_begin + 1) * w];
+            self.decide_row(&scores, &left_k, &right_k, y * w, out_row);
         }
     }
 
