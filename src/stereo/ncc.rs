@@ -40,8 +40,10 @@ use super::{DisparityMap, GreyImage, StereoError};
 
 /// Grey level subtracted before correlating (keeps products small and exact).
 const GREY_OFFSET: f32 = 128.0;
-/// Rows per parallel band; each band re-initialises its column sums (2r+1 rows).
-const BAND_ROWS: usize = 32;
+/// Fewest rows per parallel band; each band re-initialises its column sums (2r+1 rows).
+const MIN_BAND_ROWS: usize = 16;
+/// Bands per worker thread (a little slack for load balance).
+const BANDS_PER_THREAD: usize = 2;
 /// NCC value meaning "not evaluated".
 const NO_SCORE: f32 = -2.0;
 /// Largest window radius for which all window sums stay exact in `f32`.
@@ -249,15 +251,15 @@ pub fn match_rectified(
     }
     let smoothed;
     let (left, right) = if options.presmooth {
-        smoothed = (binomial_3x3(left), binomial_3x3(right));
+        smoothed = rayon::join(|| binomial_3x3(left), || binomial_3x3(right));
         (&smoothed.0, &smoothed.1)
     } else {
         (left, right)
     };
     let (lc, rc) = if options.prefilter_cap > 0.0 {
-        (
-            sobel_x_clipped(left, options.prefilter_cap),
-            sobel_x_clipped(right, options.prefilter_cap),
+        rayon::join(
+            || sobel_x_clipped(left, options.prefilter_cap),
+            || sobel_x_clipped(right, options.prefilter_cap),
         )
     } else {
         (
@@ -265,8 +267,10 @@ pub fn match_rectified(
             right.data.iter().map(|v| v.round() - GREY_OFFSET).collect(),
         )
     };
-    let (sum_l, inv_l) = window_stats(&lc, w, h, r, options.min_texture);
-    let (sum_r, inv_r) = window_stats(&rc, w, h, r, 0.0);
+    let ((sum_l, inv_l), (sum_r, inv_r)) = rayon::join(
+        || window_stats(&lc, w, h, r, options.min_texture),
+        || window_stats(&rc, w, h, r, 0.0),
+    );
     let geometry = Geometry::new(w, options.min_disparity, options.max_disparity);
     // Right-image rows reversed and zero-padded, so that for left x the values at
     // x − d, d = dmin + k, are contiguous and increasing in k (see `Geometry::base`).
@@ -294,9 +298,14 @@ pub fn match_rectified(
         bounds,
         options,
     };
-    out.par_chunks_mut(BAND_ROWS * w)
+    // Few, tall bands: each pays 2r+1 rows of column-sum set-up. The split does not
+    // change the result (exact sums).
+    let band_rows = h
+        .div_ceil(BANDS_PER_THREAD * rayon::current_num_threads())
+        .max(MIN_BAND_ROWS);
+    out.par_chunks_mut(band_rows * w)
         .enumerate()
-        .for_each(|(band, out_band)| ctx.band(band * BAND_ROWS, out_band));
+        .for_each(|(band, out_band)| ctx.band(band * band_rows, band_rows, out_band));
     let mut map = DisparityMap {
         width: w,
         height: h,
@@ -434,27 +443,27 @@ impl Context<'_> {
 
     /// One band of rows, compiled for AVX2 when the CPU has it (same results: no
     /// fused or reordered arithmetic is introduced, only wider vectors).
-    fn band(&self, y_begin: usize, out_band: &mut [f32]) {
+    fn band(&self, y_begin: usize, band_rows: usize, out_band: &mut [f32]) {
         #[cfg(target_arch = "x86_64")]
         if std::is_x86_feature_detected!("avx2") {
             // SAFETY: the CPU supports AVX2, checked just above.
-            unsafe { self.band_avx2(y_begin, out_band) };
+            unsafe { self.band_avx2(y_begin, band_rows, out_band) };
             return;
         }
-        self.band_generic(y_begin, out_band);
+        self.band_generic(y_begin, band_rows, out_band);
     }
 
     #[cfg(target_arch = "x86_64")]
     #[target_feature(enable = "avx2")]
-    fn band_avx2(&self, y_begin: usize, out_band: &mut [f32]) {
-        self.band_generic(y_begin, out_band);
+    fn band_avx2(&self, y_begin: usize, band_rows: usize, out_band: &mut [f32]) {
+        self.band_generic(y_begin, band_rows, out_band);
     }
 
     #[inline(always)]
-    fn band_generic(&self, y_begin: usize, out_band: &mut [f32]) {
+    fn band_generic(&self, y_begin: usize, band_rows: usize, out_band: &mut [f32]) {
         let (w, h, r, nd) = (self.w, self.h, self.r, self.g.stride);
         let shift = self.options.window_shift;
-        let y_end = (y_begin + BAND_ROWS).min(h);
+        let y_end = (y_begin + band_rows).min(h);
         // Rows where a window fits.
         let first = y_begin.max(r);
         let last = (y_end - 1).min(h - 1 - r);
