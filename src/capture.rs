@@ -40,6 +40,13 @@ pub enum CaptureError {
         frame: String,
         reference: String,
     },
+    /// The capture has masks but not for this camera and frame.
+    #[error("{path}: missing mask of camera `{camera}` for frame `{frame}`")]
+    MissingMask {
+        path: PathBuf,
+        camera: String,
+        frame: String,
+    },
     /// The requested frame is not in the capture.
     #[error("{path}: no frame `{frame}` in this capture")]
     UnknownFrame { path: PathBuf, frame: String },
@@ -214,11 +221,10 @@ impl Capture {
                     .join(cam)
                     .join(format!("{frame}.png"));
                 if !mpath.is_file() {
-                    return Err(CaptureError::MissingFrame {
-                        path: mpath.parent().map(Path::to_path_buf).unwrap_or_default(),
+                    return Err(CaptureError::MissingMask {
+                        path: mpath,
                         camera: cam.clone(),
                         frame: frame.to_string(),
-                        reference: "images".into(),
                     });
                 }
                 let mask = decode(&mpath)?.to_luma8();

@@ -118,8 +118,13 @@ fn broken_captures_give_clear_errors() {
     );
     assert!(msg.contains("masks/02/000000.png"), "{msg}");
     // A mask missing for a frame that has images.
-    let err = capture.load_frame("000001").unwrap_err().to_string();
-    assert!(err.contains("masks/01") && err.contains("000001"), "{err}");
+    let err = capture.load_frame("000001").unwrap_err();
+    assert!(matches!(err, CaptureError::MissingMask { .. }), "{err}");
+    let err = err.to_string();
+    assert!(
+        err.contains("masks/01/000001.png") && err.contains("`01`"),
+        "{err}"
+    );
 
     for name in [
         "nocam", "noframe", "extra", "noextri", "garbage", "masksize",

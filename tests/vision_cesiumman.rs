@@ -154,3 +154,20 @@ fn predicted_body_bounds_replace_masks() {
     let wrong = vec![bounds[0].clone()];
     assert!(rig.cloud_within(&frame, &options, Some(&wrong)).is_err());
 }
+
+#[test]
+fn frame_of_another_size_is_rejected() {
+    let capture = Capture::open(&capture_dir()).unwrap();
+    let mut frame = capture.load_frame("000000").unwrap();
+    let rig = StereoRig::reference_pairs(capture.calibration(), &[(640, 400); 3], "01").unwrap();
+    frame.images[2] = image::imageops::crop_imm(&frame.images[2], 0, 0, 320, 200).to_image();
+    let err = rig.cloud(&frame, &CloudOptions::default()).unwrap_err();
+    assert_eq!(
+        err,
+        softcap::stereo::StereoError::ImageSize {
+            camera: "03".into(),
+            expected: (640, 400),
+            got: (320, 200)
+        }
+    );
+}

@@ -61,6 +61,13 @@ pub enum StereoError {
         option: &'static str,
         message: String,
     },
+    /// A frame's image does not have the size the rig was built for.
+    #[error("image of camera `{camera}` is {got:?} pixels, the rig was built for {expected:?}")]
+    ImageSize {
+        camera: String,
+        expected: (usize, usize),
+        got: (usize, usize),
+    },
     /// A camera named in a pair is not in the calibration.
     #[error("no camera `{camera}` in the calibration")]
     UnknownCamera { camera: String },

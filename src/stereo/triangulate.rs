@@ -68,6 +68,8 @@ impl Default for CloudOptions {
 #[derive(Debug, Clone)]
 pub struct StereoRig {
     calibration: Calibration,
+    /// Image size (width, height) per camera, as the rectification maps expect.
+    sizes: Vec<(usize, usize)>,
     /// (left index, right index, rectification).
     pairs: Vec<(usize, usize, RectifiedPair)>,
 }
@@ -141,6 +143,7 @@ impl StereoRig {
         }
         Ok(StereoRig {
             calibration: calibration.clone(),
+            sizes: sizes.to_vec(),
             pairs: out,
         })
     }
@@ -175,6 +178,22 @@ impl StereoRig {
                 option: "predicted",
                 message: format!("{} bounds for {} pairs", p.len(), self.pairs.len()),
             });
+        }
+        for ((name, img), &expected) in self
+            .calibration
+            .names
+            .iter()
+            .zip(&frame.images)
+            .zip(&self.sizes)
+        {
+            let got = (img.width() as usize, img.height() as usize);
+            if got != expected {
+                return Err(StereoError::ImageSize {
+                    camera: name.clone(),
+                    expected,
+                    got,
+                });
+            }
         }
         let greys: Vec<GreyImage> = frame.images.iter().map(GreyImage::from_rgb).collect();
         let masks = frame.masks.as_ref().filter(|_| options.use_masks);
