@@ -234,6 +234,16 @@ pub fn match_rectified(
             ),
         });
     }
+    let range = i64::from(options.max_disparity) - i64::from(options.min_disparity) + 1;
+    if range > w as i64 {
+        return Err(StereoError::BadOption {
+            option: "max_disparity",
+            message: format!(
+                "a range of {range} disparities ({}..={}) exceeds the image width {w}",
+                options.min_disparity, options.max_disparity
+            ),
+        });
+    }
     if options.window_radius == 0 || options.window_radius > MAX_RADIUS {
         return Err(StereoError::BadOption {
             option: "window_radius",
@@ -914,5 +924,19 @@ mod tests {
         )
         .unwrap();
         assert!(disp.data.iter().all(|d| d.is_infinite()));
+    }
+
+    #[test]
+    fn absurd_ranges_are_rejected() {
+        let a = GreyImage::filled(40, 20, 90.0);
+        for (min_disparity, max_disparity) in [(0, 1_000_000), (5, 2), (-30, 30)] {
+            let o = MatchOptions {
+                min_disparity,
+                max_disparity,
+                ..Default::default()
+            };
+            let err = match_rectified(&a, &a, &o, None).unwrap_err();
+            assert!(matches!(err, StereoError::BadOption { .. }), "{err}");
+        }
     }
 }

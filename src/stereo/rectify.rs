@@ -18,6 +18,7 @@
 
 use image::GrayImage;
 use nalgebra::{Matrix3, Point2, Point3, Rotation3, Vector3};
+use rayon::prelude::*;
 
 use super::ncc::DisparityBounds;
 use super::{GreyImage, StereoError};
@@ -162,8 +163,8 @@ impl RectifiedPair {
         let make_map = |cam: &Camera, (w, h): (usize, usize)| -> Vec<[f32; 2]> {
             let cam_from_rect = cam.rotation() * rotation.inverse();
             let mut map = vec![[f32::NAN; 2]; width * height];
-            for v in 0..height {
-                for u in 0..width {
+            map.par_chunks_mut(width).enumerate().for_each(|(v, row)| {
+                for (u, slot) in row.iter_mut().enumerate() {
                     let dir = Vector3::new((u as f64 - cx) / focal, (v as f64 - cy) / focal, 1.0);
                     let pc = Point3::from(cam_from_rect * dir);
                     if let Some(px) = cam.project_camera(&pc)
@@ -172,10 +173,10 @@ impl RectifiedPair {
                         && px.x < w as f64 - 0.5
                         && px.y < h as f64 - 0.5
                     {
-                        map[v * width + u] = [px.x as f32, px.y as f32];
+                        *slot = [px.x as f32, px.y as f32];
                     }
                 }
-            }
+            });
             map
         };
         let map_left = make_map(left, left_size);
