@@ -30,9 +30,15 @@
 //! Decisions per pixel: winner-take-all over the allowed disparities; parabola through
 //! the NCC at d−1, d, d+1 for the sub-pixel offset; rejection when the window's grey-level
 //! standard deviation is below `min_texture`, when the best NCC is below `min_ncc`, when
-//! the winner is at the end of the search range, or when the right image's own
+//! the winner is at the end of the search range, when another disparity (not adjacent
+//! to the winner) scores almost as well (uniqueness), or when the right image's own
 //! winner-take-all does not map back (left–right consistency); finally small connected
 //! patches that disagree with their surroundings (speckles) are removed.
+//!
+//! Layout: per left pixel the disparities are contiguous (the right rows are stored
+//! reversed and padded so that R(x − d) is contiguous in d), so every inner loop runs
+//! over disparities in vectors of 8 lanes; the band kernel is compiled a second time
+//! for AVX2 and chosen at run time.
 
 use rayon::prelude::*;
 
