@@ -9,6 +9,9 @@
 //! and rest orientations in degrees. Camera conventions are OpenCV's (x right, y down,
 //! z forward; extrinsics map world → camera).
 
+pub mod calib;
+pub mod camera;
+pub mod capture;
 pub mod check;
 pub mod contour;
 pub mod field;
@@ -23,5 +26,6 @@ pub mod primitive;
 pub mod render;
 pub mod skeleton;
 pub mod solver;
+pub mod stereo;
 pub mod synthetic;
 pub mod track;

@@ -22,6 +22,10 @@ enum Command {
     /// Work with body model files: check, mesh, picture.
     #[command(subcommand)]
     Model(cli::model::ModelCommand),
+    /// Disparity map of an already rectified image pair (PFM, +inf = none).
+    Disparity(cli::vision::DisparityArgs),
+    /// World point cloud of one frame of a capture, by correlation stereo.
+    Stereo(cli::vision::StereoArgs),
 }
 
 fn main() -> anyhow::Result<()> {
@@ -30,5 +34,7 @@ fn main() -> anyhow::Result<()> {
         Command::Demo(args) => cli::demo::run(args),
         Command::Fit(args) => cli::fit::run(args),
         Command::Model(cmd) => cli::model::run(cmd),
+        Command::Disparity(args) => cli::vision::disparity(args),
+        Command::Stereo(args) => cli::vision::stereo(args),
     }
 }

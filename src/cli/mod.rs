@@ -3,6 +3,7 @@
 pub mod demo;
 pub mod fit;
 pub mod model;
+pub mod vision;
 
 use std::path::Path;
 
