@@ -49,7 +49,7 @@ const GREY_OFFSET: f32 = 128.0;
 /// Fewest rows per parallel band; each band re-initialises its column sums (2r+1 rows).
 const MIN_BAND_ROWS: usize = 16;
 /// Bands per worker thread (a little slack for load balance).
-const BANDS_PER_THREAD: usize = 2;
+const BANDS_PER_THREAD: usize = 4;
 /// NCC value meaning "not evaluated".
 const NO_SCORE: f32 = -2.0;
 /// Largest window radius for which all window sums stay exact in `f32`.

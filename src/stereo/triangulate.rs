@@ -12,6 +12,10 @@
 //! pairs that share a left camera also cross-check each other: a point is dropped when
 //! the other pair found the same left pixel at a different depth (typically at depth
 //! edges, where each baseline fails differently).
+//!
+//! Correlation over a window assumes nearly parallel views: pairs of a widely
+//! convergent rig (e.g. five cameras 72° apart on a ring) give disparity ranges wider
+//! than the image, which the matcher rejects with an error rather than searching.
 
 use image::GrayImage;
 use nalgebra::Point3;
