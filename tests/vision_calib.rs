@@ -236,3 +236,37 @@ fn corrupted_yaml_names_file_and_field() {
     assert!(err.contains("absent.yml"), "{err}");
     let _ = std::fs::remove_dir_all(&dir);
 }
+
+#[test]
+fn rodrigues_only_and_disagreeing_rotations() {
+    let dir = scratch("rodrigues");
+    let intri = write(&dir, "intri.yml", INTRI);
+    let rod = "%YAML:1.0\n---\nnames: [ \"01\", \"02\" ]\nR_01: !!opencv-matrix\n   rows: 3\n   cols: 1\n   dt: d\n   data: [ 0.1, -0.2, 0.3 ]\nT_01: !!opencv-matrix\n   rows: 3\n   cols: 1\n   dt: d\n   data: [ 0.5, 0., 2. ]\nR_02: !!opencv-matrix\n   rows: 3\n   cols: 1\n   dt: d\n   data: [ 0., 0., 0. ]\nT_02: !!opencv-matrix\n   rows: 3\n   cols: 1\n   dt: d\n   data: [ 0., 0., 0. ]\n";
+    let extri = write(&dir, "extri.yml", rod);
+    let calib = read_calibration(&intri, &extri).unwrap();
+    let expected = Rotation3::from_scaled_axis(Vector3::new(0.1, -0.2, 0.3));
+    assert!((calib.cameras[0].rotation().matrix() - expected.matrix()).amax() < 1e-15);
+    assert_eq!(calib.cameras[0].translation(), &Vector3::new(0.5, 0.0, 2.0));
+    // Rot_ and R_ that disagree are an error naming the field.
+    let both = format!(
+        "{rod}Rot_02: !!opencv-matrix\n   rows: 3\n   cols: 3\n   dt: d\n   data: [ 0., -1., 0., 1., 0., 0., 0., 0., 1. ]\n"
+    );
+    let extri = write(&dir, "both.yml", &both);
+    let msg = read_calibration(&intri, &extri).unwrap_err().to_string();
+    assert!(
+        msg.contains("both.yml") && msg.contains("R_02") && msg.contains("Rot_02"),
+        "{msg}"
+    );
+    // A Rot_ that is not a rotation.
+    let bad = both.replace(
+        "data: [ 0., -1., 0., 1., 0., 0., 0., 0., 1. ]",
+        "data: [ 2., 0., 0., 0., 1., 0., 0., 0., 1. ]",
+    );
+    let extri = write(&dir, "scaled.yml", &bad);
+    let msg = read_calibration(&intri, &extri).unwrap_err().to_string();
+    assert!(
+        msg.contains("scaled.yml") && msg.contains("Rot_02") && msg.contains("not a rotation"),
+        "{msg}"
+    );
+    let _ = std::fs::remove_dir_all(&dir);
+}
