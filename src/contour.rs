@@ -15,6 +15,9 @@
 use image::GrayImage;
 use nalgebra::Point2;
 
+use crate::camera::Camera;
+use crate::observation::Ray;
+
 /// Options of contour extraction.
 #[derive(Debug, Clone)]
 pub struct ContourOptions {
@@ -152,6 +155,17 @@ pub fn background_band(mask: &GrayImage, options: &ContourOptions) -> Vec<Point2
         }
     }
     thin(pixels, options.spacing, w)
+}
+
+/// The lines of sight of `pixels` through `camera` (world frame).
+pub fn rays_through(camera: &Camera, pixels: &[Point2<f64>]) -> Vec<Ray> {
+    pixels
+        .iter()
+        .map(|px| {
+            let (origin, direction) = camera.ray(px);
+            Ray { origin, direction }
+        })
+        .collect()
 }
 
 /// Intersection over union of two masks of the same size (foreground ≥ 128).

@@ -197,3 +197,31 @@ pub fn perturb_pose(
     p.clamp_to_limits(model.layout());
     p
 }
+
+/// Whether skin point `p` is seen from `eye` (no part of the body in between): the line
+/// from `eye` is sampled every 5 mm from where it enters the segments' bounding spheres
+/// to 1 cm before `p`, and must stay outside the skin.
+pub fn visible_from(posed: &PosedModel, eye: &Point3<f64>, p: &Point3<f64>) -> bool {
+    let d = p - eye;
+    let length = d.norm();
+    let dir = d / length;
+    let mut start = length;
+    for s in 0..posed.model().segments().len() {
+        if let Some((c, r)) = posed.segment_sphere(s) {
+            let oc = c - eye;
+            let along = oc.dot(&dir);
+            let miss2 = oc.norm_squared() - along * along;
+            if miss2 < r * r {
+                start = start.min((along - (r * r - miss2).sqrt()).max(0.0));
+            }
+        }
+    }
+    let mut t = start;
+    while t < length - 0.01 {
+        if posed.field(&(eye + dir * t)).value > LEVEL {
+            return false;
+        }
+        t += 0.005;
+    }
+    true
+}

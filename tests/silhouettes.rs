@@ -1,0 +1,183 @@
+//! Silhouettes against stereo alone (paper Fig. 2): with 3-D points from one camera pair
+//! only the front of the body is seen, so a shape fit may grow the limbs backwards;
+//! silhouette rays from cameras around the body pin the widths.
+
+use image::GrayImage;
+use nalgebra::{Point3, Rotation3, Vector3};
+use rand::{SeedableRng, rngs::StdRng};
+use softcap::camera::Camera;
+use softcap::contour::{ContourOptions, iou, outer_contour, rays_through};
+use softcap::field::PosedModel;
+use softcap::fit::{FitOptions, Frame, SequenceLayout, fit};
+use softcap::mesh::{self, MeshOptions};
+use softcap::model::Model;
+use softcap::observation::{ObservationSet, PointCloud, RaySet};
+use softcap::pose::Pose;
+use softcap::render;
+use softcap::synthetic::{noisy_cloud, sample_surface, visible_from};
+
+const W: u32 = 480;
+const H: u32 = 640;
+
+/// A camera at `eye` looking at `target`, y-up world, 480×640 portrait, f = 700 px.
+fn look_at(eye: Point3<f64>, target: Point3<f64>) -> Camera {
+    let z = (target - eye).normalize();
+    let x = z.cross(&Vector3::y()).normalize(); // image right
+    let y = z.cross(&x); // image down
+    let r = Rotation3::from_matrix_unchecked(nalgebra::Matrix3::from_rows(&[
+        x.transpose(),
+        y.transpose(),
+        z.transpose(),
+    ]));
+    let t = -(r * eye.coords);
+    Camera::pinhole(700.0, (W - 1) as f64 / 2.0, (H - 1) as f64 / 2.0, r, t).unwrap()
+}
+
+struct Scene {
+    model: Model,
+    truth: Pose,
+    cameras: Vec<Camera>,
+    stereo: PointCloud,
+    masks: Vec<GrayImage>,
+}
+
+fn scene() -> Scene {
+    let model = Model::human();
+    let mut truth = model.rest_pose();
+    // Arms a little forward and out, elbows bent: limbs seen edge-on from the front.
+    for (name, deg) in [
+        ("l_upper_arm.z", 20.0),
+        ("r_upper_arm.z", -20.0),
+        ("l_forearm.x", -40.0),
+        ("r_forearm.x", -30.0),
+    ] {
+        let i = model.layout().index_of(name).unwrap() - 3;
+        truth.angles[i] = f64::to_radians(deg);
+    }
+    let shape = model.neutral_shape();
+    let posed = PosedModel::new(&model, &truth, &shape);
+    let centre = Point3::new(0.0, 0.95, 0.0);
+    let cameras: Vec<Camera> = [0.0f64, 90.0, 180.0, 270.0]
+        .iter()
+        .map(|a| {
+            let a = a.to_radians();
+            look_at(
+                centre + Vector3::new(3.0 * a.sin(), 0.3, 3.0 * a.cos()),
+                centre,
+            )
+        })
+        .collect();
+    // Stereo from the front pair (0.35 m baseline): skin points both front cameras see.
+    let left = cameras[0].centre();
+    let right = left + Vector3::new(0.35, 0.0, 0.0);
+    let mut rng = StdRng::seed_from_u64(1);
+    let (points, clean) = noisy_cloud(&posed, 8000, 0.004, 0.0, 0.0, &mut rng);
+    let seen: Vec<Point3<f64>> = points
+        .into_iter()
+        .zip(&clean)
+        .filter(|(_, c)| visible_from(&posed, &left, c) && visible_from(&posed, &right, c))
+        .map(|(p, _)| p)
+        .collect();
+    let stereo = PointCloud::new(seen, "front pair").unwrap();
+    let skin = mesh::extract(&posed, &MeshOptions { voxel: 0.006 });
+    let masks = cameras
+        .iter()
+        .map(|c| render::silhouette(&skin, W, H, |p| c.project(p)))
+        .collect();
+    Scene {
+        model,
+        truth,
+        cameras,
+        stereo,
+        masks,
+    }
+}
+
+struct Outcome {
+    width_error_pct: f64,
+    surface_error_mm: f64,
+    mean_iou: f64,
+}
+
+fn fit_shape(scene: &Scene, with_silhouettes: bool) -> Outcome {
+    let model = &scene.model;
+    let layout = model.layout();
+    let rays: Vec<RaySet> = scene
+        .cameras
+        .iter()
+        .zip(&scene.masks)
+        .map(|(c, m)| {
+            RaySet::contour(
+                rays_through(c, &outer_contour(m, &ContourOptions::default())),
+                "mask",
+            )
+            .unwrap()
+        })
+        .collect();
+    let mut observations: Vec<&dyn ObservationSet> = vec![&scene.stereo];
+    if with_silhouettes {
+        observations.extend(rays.iter().map(|r| r as &dyn ObservationSet));
+    }
+    let frames = [Frame { observations }];
+    let seq = SequenceLayout::new(model, 1);
+    // Start from the true pose and a body 10 % wider and longer everywhere.
+    let mut start_shape = model.neutral_shape();
+    start_shape.coefficients.iter_mut().for_each(|c| *c = 1.1);
+    let init = seq.assemble(&[scene.truth.to_params(&start_shape)]);
+    // Shape only: the pose is known (the paper's Fig. 2 is about the widths).
+    let free: Vec<usize> = (0..seq.shape_len).collect();
+    let result = fit(model, &frames, &init, &free, &FitOptions::field_only());
+    let (pose, shape) = Pose::from_params(layout, &seq.frame_params(&result.params, 0));
+    let widths: Vec<f64> = (0..model.shape_groups().len())
+        .map(|g| shape.coefficients[2 * g + 1])
+        .collect();
+    let width_error_pct =
+        widths.iter().map(|w| (w - 1.0).abs()).sum::<f64>() / widths.len() as f64 * 100.0;
+    // Surface error, symmetric: true skin points to the fitted skin and fitted skin points
+    // to the true skin (an inflated limb shows only in the second).
+    let truth_posed = PosedModel::new(model, &scene.truth, &model.neutral_shape());
+    let mut rng = StdRng::seed_from_u64(2);
+    let skin: Vec<Point3<f64>> = sample_surface(&truth_posed, 3000, &mut rng)
+        .into_iter()
+        .map(|p| p.0)
+        .collect();
+    let fitted = PosedModel::new(model, &pose, &shape);
+    let (mut d, _) = softcap::pipeline::skin_distances(&fitted, &skin);
+    let fitted_skin: Vec<Point3<f64>> = sample_surface(&fitted, 3000, &mut rng)
+        .into_iter()
+        .map(|p| p.0)
+        .collect();
+    d.extend(softcap::pipeline::skin_distances(&truth_posed, &fitted_skin).0);
+    let fitted_mesh = mesh::extract(&fitted, &MeshOptions { voxel: 0.006 });
+    let mean_iou = scene
+        .cameras
+        .iter()
+        .zip(&scene.masks)
+        .map(|(c, m)| iou(m, &render::silhouette(&fitted_mesh, W, H, |p| c.project(p))))
+        .sum::<f64>()
+        / scene.cameras.len() as f64;
+    Outcome {
+        width_error_pct,
+        surface_error_mm: d.iter().sum::<f64>() / d.len() as f64 * 1e3,
+        mean_iou,
+    }
+}
+
+#[test]
+fn silhouettes_correct_the_shape_stereo_alone_gets_wrong() {
+    let scene = scene();
+    let stereo = fit_shape(&scene, false);
+    let both = fit_shape(&scene, true);
+    println!(
+        "stereo alone: width error {:.1} %, surface error {:.1} mm, IoU {:.3}; with silhouettes: {:.1} %, {:.1} mm, IoU {:.3}",
+        stereo.width_error_pct,
+        stereo.surface_error_mm,
+        stereo.mean_iou,
+        both.width_error_pct,
+        both.surface_error_mm,
+        both.mean_iou
+    );
+    assert!(both.width_error_pct < 0.6 * stereo.width_error_pct);
+    assert!(both.surface_error_mm < stereo.surface_error_mm);
+    assert!(both.mean_iou > stereo.mean_iou && both.mean_iou > 0.9);
+}
