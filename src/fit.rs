@@ -14,8 +14,12 @@
 //!   `rᵢ = ½ ln(F(xᵢ)/L)`: near the skin the two agree up to the factor `1/(2L)`, but the
 //!   logarithm keeps a gradient out to the metaballs' bounds, where `F − L` has none
 //!   (the exponential's tail is too short to pull a limb that is off by a few cm);
-//! * the per-type normalisation of Eq. 6, `G_t = sqrt(Σᵢ ‖∇_Θ F(xᵢ)‖²) / n_t` over the
-//!   free parameters and `c_t = λ_t / G_t`, computed when a stage starts;
+//! * the per-type normalisation of Eq. 6, `c_t = λ_t / G_t` with
+//!   `G_t = sqrt(Σᵢ ‖∇_Θ F(xᵢ)‖²)` over the free parameters, computed when a stage
+//!   starts, so that every type's share of the normal matrix has trace `λ_t²`
+//!   whatever its number of observations. (Dividing `G_t` by `n_t` as well, as written in
+//!   DESIGN.md, makes a type's share grow as `n_t²`: 12,000 stereo points then outweigh
+//!   900 silhouette rays 180 : 1 and the silhouettes change nothing; see BENCHMARKS.md.)
 //! * `ρ(r) = ½ r²`, or the Cauchy loss `½ σ² ln(1 + r²/σ²)` (solved as iteratively
 //!   reweighted least squares) where outliers would dominate the wide stage.
 //!
@@ -419,15 +423,13 @@ impl<'a> FitProblem<'a> {
         total
     }
 
-    /// Eq. 6 from per-set sums of squared field gradients: `G_t = sqrt(Σ) / n_t`, pooled
-    /// over frames per observation kind, `c_t = λ_t / G_t`.
+    /// Eq. 6 from per-set sums of squared field gradients: `G_t = sqrt(Σ)`, pooled over
+    /// frames per observation kind, `c_t = λ_t / G_t`.
     fn eq6_weights(&self, grad_sq: &[Vec<f64>]) -> Vec<Vec<f64>> {
-        let mut pooled: BTreeMap<&str, (f64, usize)> = BTreeMap::new();
+        let mut pooled: BTreeMap<&str, f64> = BTreeMap::new();
         for (f, frame) in self.frames.iter().enumerate() {
             for (j, set) in frame.observations.iter().enumerate() {
-                let e = pooled.entry(set.kind()).or_insert((0.0, 0));
-                e.0 += grad_sq[f][j];
-                e.1 += set.len().div_ceil(self.stride);
+                *pooled.entry(set.kind()).or_insert(0.0) += grad_sq[f][j];
             }
         }
         self.frames
@@ -437,8 +439,7 @@ impl<'a> FitProblem<'a> {
                     .observations
                     .iter()
                     .map(|set| {
-                        let (sq, n) = pooled[set.kind()];
-                        let g = sq.sqrt() / n.max(1) as f64;
+                        let g = pooled[set.kind()].sqrt();
                         if g > 0.0 { set.lambda() / g } else { 0.0 }
                     })
                     .collect()

@@ -6,11 +6,15 @@
 
 use nalgebra::{Point3, Vector3};
 
+use crate::camera::Camera;
+use crate::capture::Capture;
+use crate::contour::{ContourOptions, outer_contour, rays_through};
 use crate::field::PosedModel;
 use crate::fit::{FitOptions, Frame, SequenceLayout, fit};
 use crate::model::Model;
-use crate::observation::{ObservationSet, PointCloud};
+use crate::observation::{ObservationSet, PointCloud, RaySet};
 use crate::pose::{Pose, Shape};
+use crate::stereo::{CloudOptions, StereoRig};
 use crate::track::{TrackOptions, TrackedFrame, track};
 
 /// The rest pose moved so that the model's rest centroid (of its segment origins) sits on
@@ -32,6 +36,26 @@ pub fn standing_at_median(model: &Model, cloud: &PointCloud) -> Pose {
     pose
 }
 
+/// [`standing_at_median`] for a cloud seen from `eye` (a camera centre): stereo sees
+/// only the near side of the body, so the start is moved `depth` metres further along
+/// the line of sight, where the body's middle is.
+pub fn standing_behind_surface(
+    model: &Model,
+    cloud: &PointCloud,
+    eye: &Point3<f64>,
+    depth: f64,
+) -> Pose {
+    let mut pose = standing_at_median(model, cloud);
+    let mut along = pose.translation - eye.coords;
+    // Horizontal component only: the body stands upright in the model's up direction.
+    let up = model.up().unit();
+    along -= up * along.dot(&up);
+    if along.norm() > 1e-9 {
+        pose.translation += along.normalize() * depth;
+    }
+    pose
+}
+
 /// The result of [`fit_sequence`].
 pub struct SequenceFit {
     pub shape: Shape,
@@ -44,15 +68,33 @@ pub struct SequenceFit {
 /// the sequence are each posed from [`standing_at_median`], then fitted together with
 /// the shape, then every frame is tracked from the first key pose.
 pub fn fit_sequence(model: &Model, clouds: &[PointCloud], key_count: usize) -> SequenceFit {
+    let observations: Vec<Vec<&dyn ObservationSet>> = clouds
+        .iter()
+        .map(|c| vec![c as &dyn ObservationSet])
+        .collect();
+    fit_observed_sequence(model, &observations, key_count, |k| {
+        standing_at_median(model, &clouds[k])
+    })
+}
+
+/// [`fit_sequence`] for frames observed by any observation sets (points, silhouette
+/// rays, …); `start(k)` gives the starting pose of key frame `k`.
+pub fn fit_observed_sequence(
+    model: &Model,
+    observations: &[Vec<&dyn ObservationSet>],
+    key_count: usize,
+    start: impl Fn(usize) -> Pose,
+) -> SequenceFit {
     let layout = model.layout();
     let pose_free: Vec<usize> = (0..layout.pose_len()).collect();
-    let key_count = key_count.clamp(1, clouds.len().max(1));
+    let n = observations.len();
+    let key_count = key_count.clamp(1, n.max(1));
     let keys: Vec<usize> = (0..key_count)
         .map(|k| {
             if key_count == 1 {
                 0
             } else {
-                k * (clouds.len() - 1) / (key_count - 1)
+                k * (n - 1) / (key_count - 1)
             }
         })
         .collect();
@@ -60,14 +102,13 @@ pub fn fit_sequence(model: &Model, clouds: &[PointCloud], key_count: usize) -> S
     let key_params: Vec<Vec<f64>> = keys
         .iter()
         .map(|&k| {
-            let start = standing_at_median(model, &clouds[k]);
             let frames = [Frame {
-                observations: vec![&clouds[k]],
+                observations: observations[k].clone(),
             }];
             let r = fit(
                 model,
                 &frames,
-                &one.assemble(&[start.to_params(&model.neutral_shape())]),
+                &one.assemble(&[start(k).to_params(&model.neutral_shape())]),
                 &one.in_every_frame(&pose_free),
                 &FitOptions::default(),
             );
@@ -78,7 +119,7 @@ pub fn fit_sequence(model: &Model, clouds: &[PointCloud], key_count: usize) -> S
     let frames: Vec<Frame> = keys
         .iter()
         .map(|&k| Frame {
-            observations: vec![&clouds[k]],
+            observations: observations[k].clone(),
         })
         .collect();
     let all: Vec<usize> = (0..seq.len()).collect();
@@ -90,14 +131,10 @@ pub fn fit_sequence(model: &Model, clouds: &[PointCloud], key_count: usize) -> S
         &FitOptions::default(),
     );
     let (first, shape) = Pose::from_params(layout, &seq.frame_params(&joint.params, 0));
-    let observations: Vec<Vec<&dyn ObservationSet>> = clouds
-        .iter()
-        .map(|c| vec![c as &dyn ObservationSet])
-        .collect();
     let tracked = track(
         model,
         &shape,
-        &observations,
+        observations,
         &first,
         &TrackOptions::default(),
         |_, _| {},
@@ -107,6 +144,68 @@ pub fn fit_sequence(model: &Model, clouds: &[PointCloud], key_count: usize) -> S
         keys,
         frames: tracked,
     }
+}
+
+/// The observations of one capture frame: the stereo cloud of the rig (pairs sharing
+/// the first camera) and, when the capture has masks, one silhouette-ray set per
+/// camera from the masks' outer contours.
+pub fn frame_observations(
+    capture: &Capture,
+    frame: &str,
+    stereo: &CloudOptions,
+    contour: &ContourOptions,
+) -> Result<(PointCloud, Vec<RaySet>), PipelineError> {
+    let images = capture.load_frame(frame)?;
+    let calib = capture.calibration();
+    let sizes: Vec<(usize, usize)> = images
+        .images
+        .iter()
+        .map(|i| (i.width() as usize, i.height() as usize))
+        .collect();
+    let reference = calib.names.first().cloned().unwrap_or_default();
+    let rig = StereoRig::reference_pairs(calib, &sizes, &reference)?;
+    let (points, _) = rig.cloud(&images, stereo)?;
+    let cloud = PointCloud::new(
+        points,
+        &format!("{} frame {frame}", capture.root().display()),
+    )?;
+    let mut rays = Vec::new();
+    if let Some(masks) = &images.masks {
+        for (name, mask) in calib.names.iter().zip(masks) {
+            let camera = calib
+                .camera(name)
+                .ok_or_else(|| PipelineError::NoCamera(name.clone()))?;
+            let pixels = outer_contour(mask, contour);
+            if !pixels.is_empty() {
+                rays.push(RaySet::contour(rays_through(camera, &pixels), name)?);
+            }
+        }
+    }
+    Ok((cloud, rays))
+}
+
+/// Why a capture frame could not be turned into observations.
+#[derive(Debug, thiserror::Error)]
+pub enum PipelineError {
+    #[error(transparent)]
+    Capture(#[from] crate::capture::CaptureError),
+    #[error(transparent)]
+    Stereo(#[from] crate::stereo::StereoError),
+    #[error(transparent)]
+    Observation(#[from] crate::observation::ObservationError),
+    #[error("camera `{0}` of the masks is not in the calibration")]
+    NoCamera(String),
+}
+
+/// The silhouette of a posed model in a camera (255 = body), by rasterising its mesh.
+pub fn model_silhouette(
+    posed: &PosedModel,
+    camera: &Camera,
+    width: u32,
+    height: u32,
+) -> image::GrayImage {
+    let skin = crate::mesh::extract(posed, &crate::mesh::MeshOptions { voxel: 0.008 });
+    crate::render::silhouette(&skin, width, height, |p| camera.project(p))
 }
 
 /// Distances (m) of `points` to the skin of a posed model (see
