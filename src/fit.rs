@@ -116,6 +116,8 @@ pub struct FitOptions {
     pub min_inlier_fraction: f64,
     /// Default 0.02 m.
     pub inlier_distance: f64,
+    /// Judge the inlier fraction on every this-many-th observation. Default 1.
+    pub inlier_subsample: usize,
     /// Stiffness of a weak prior holding every free parameter near its initial value,
     /// relative to the mean diagonal of the data's normal matrix at the start of each
     /// stage. It keeps directions the data cannot determine (the twist of a round
@@ -139,6 +141,7 @@ impl Default for FitOptions {
             parallel: true,
             min_inlier_fraction: 0.5,
             inlier_distance: 0.02,
+            inlier_subsample: 1,
             prior_stiffness: 0.0,
         }
     }

@@ -15,8 +15,9 @@ use crate::solver::LmOptions;
 #[derive(Debug, Clone)]
 pub struct TrackOptions {
     /// The per-frame fit. Default: a short wide stage over all DOFs on every 8th point,
-    /// then at most 6 iterations of `F − L` on all points (stopping at a 1e-4 relative
-    /// cost decrease), with the weak prior holding undetermined DOFs at the prediction.
+    /// at most 6 iterations of `F − L` on every 4th point, then one on all points
+    /// (each stopping at a 1e-4 relative cost decrease), with the weak prior holding
+    /// undetermined DOFs at the prediction; the inlier check on every 4th point.
     pub fit: FitOptions,
     /// Predict each start as `θ_t + (θ_t − θ_{t−1})` (clamped to the limits) instead of
     /// `θ_t`. Default false.
@@ -36,14 +37,23 @@ impl Default for TrackOptions {
                         ..Stage::wide(None, 8)
                     },
                     Stage {
+                        subsample: 4,
                         lm: LmOptions {
                             cost_tolerance: 1e-4,
                             ..Stage::field(6).lm
                         },
                         ..Stage::field(6)
                     },
+                    Stage {
+                        lm: LmOptions {
+                            cost_tolerance: 1e-4,
+                            ..Stage::field(1).lm
+                        },
+                        ..Stage::field(1)
+                    },
                 ],
                 prior_stiffness: 1e-3,
+                inlier_subsample: 4,
                 ..FitOptions::default()
             },
             constant_velocity: false,
