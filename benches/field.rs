@@ -134,3 +134,53 @@ fn normal_equations_4000(bencher: Bencher) {
     );
     bencher.bench_local(|| divan::black_box(problem.normal_equations(&params, &free).cost));
 }
+
+/// One assembly of the pose-only normal equations from the silhouette rays of four
+/// views (the outer contours of the model's own masks, one ray per 4 × 4 pixels, about
+/// 900 rays): compare with `normal_equations_4000` for what silhouettes add to a frame.
+#[divan::bench]
+fn normal_equations_silhouette_rays(bencher: Bencher) {
+    use nalgebra::{Matrix3, Point3, Rotation3, Vector3};
+    use softcap::camera::Camera;
+    use softcap::contour::{ContourOptions, outer_contour, rays_through};
+    use softcap::fit::{FitProblem, Frame, Residual, SequenceLayout};
+    use softcap::mesh::{self, MeshOptions};
+    use softcap::observation::{FieldMode, ObservationSet, RaySet};
+    use softcap::solver::Problem;
+    let (model, pose, _) = setup();
+    let posed = PosedModel::new(&model, &pose, &model.neutral_shape());
+    let skin = mesh::extract(&posed, &MeshOptions { voxel: 0.008 });
+    let target = Point3::new(0.0, 0.95, 0.0);
+    let sets: Vec<RaySet> = [0.0f64, 90.0, 180.0, 270.0]
+        .iter()
+        .map(|a| {
+            let a = a.to_radians();
+            let eye = target + Vector3::new(3.0 * a.sin(), 0.3, 3.0 * a.cos());
+            let z = (target - eye).normalize();
+            let x = z.cross(&Vector3::y()).normalize();
+            let y = z.cross(&x);
+            let r = Rotation3::from_matrix_unchecked(Matrix3::from_rows(&[
+                x.transpose(),
+                y.transpose(),
+                z.transpose(),
+            ]));
+            let camera = Camera::pinhole(700.0, 239.5, 319.5, r, -(r * eye.coords)).unwrap();
+            let mask = softcap::render::silhouette(&skin, 480, 640, |p| camera.project(p));
+            RaySet::contour(
+                rays_through(&camera, &outer_contour(&mask, &ContourOptions::default())),
+                "bench",
+            )
+            .unwrap()
+        })
+        .collect();
+    let rays: usize = sets.iter().map(|s| s.len()).sum();
+    eprintln!("normal_equations_silhouette_rays: {rays} rays");
+    let frames = [Frame {
+        observations: sets.iter().map(|s| s as &dyn ObservationSet).collect(),
+    }];
+    let seq = SequenceLayout::new(&model, 1);
+    let params = seq.assemble(&[pose.to_params(&model.neutral_shape())]);
+    let free = seq.in_every_frame(&(0..model.layout().pose_len()).collect::<Vec<_>>());
+    let mut problem = FitProblem::new(&model, &frames, Residual::Field, None, FieldMode::Max, true);
+    bencher.bench_local(|| divan::black_box(problem.normal_equations(&params, &free).cost));
+}

@@ -504,6 +504,37 @@ impl<'m> PosedModel<'m> {
         }
     }
 
+    /// For each metaball of segment `s` that the line `origin + t dir` passes within its
+    /// cutoff, `(t, d)`: where the line comes closest to the metaball's centre in the
+    /// metaball's own metric and the `d` of Eq. 4 there (`d(t)` is quadratic in `t`).
+    /// The peak of `F_s` along the line lies near one of them. Appends to `out`.
+    pub fn segment_closest_approaches(
+        &self,
+        s: usize,
+        origin: &Point3<f64>,
+        dir: &Vector3<f64>,
+        out: &mut Vec<(f64, f64)>,
+    ) {
+        let seg = &self.segments[s];
+        let z0 = seg
+            .rotation
+            .tr_mul(&(origin.coords - seg.origin))
+            .component_mul(&seg.inv_scale);
+        let w = seg.rotation.tr_mul(dir).component_mul(&seg.inv_scale);
+        for m in &self.model.primitives()[self.model.segments()[s].primitives.clone()] {
+            let u0 = m.normalised(&z0);
+            let a = m.normalised(&(z0 + w)) - u0;
+            let aa = a.norm_squared();
+            if aa > 0.0 {
+                let t = -u0.dot(&a) / aa;
+                let d = (u0 + a * t).norm_squared();
+                if d <= crate::primitive::CUTOFF_D {
+                    out.push((t, d));
+                }
+            }
+        }
+    }
+
     /// The world bounding sphere of segment `s` (centre, radius); `None` if empty.
     pub fn segment_sphere(&self, s: usize) -> Option<(Point3<f64>, f64)> {
         let seg = &self.segments[s];

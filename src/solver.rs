@@ -227,17 +227,6 @@ pub fn solve(
         // then the next iteration needs them anyway.
         let trial_ne = problem.normal_equations(&trial, free);
         let new_cost = trial_ne.cost;
-        if std::env::var_os("SOFTCAP_TRACE").is_some() {
-            eprintln!(
-                "it {} cost {:.6e} -> {:.6e} pred {:.3e} mu {:.2e} step {:.2e}",
-                report.iterations,
-                ne.cost,
-                new_cost,
-                predicted,
-                mu,
-                taken.norm()
-            );
-        }
         if new_cost.is_finite() && new_cost < ne.cost {
             // A decrease is taken even where the quadratic model promised none (it can
             // be off across a change of the closest segment); the damping then grows.

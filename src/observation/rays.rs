@@ -19,6 +19,9 @@ use nalgebra::{Point3, Unit, Vector3};
 use super::{FieldMode, Linearized, ObservationError, ObservationSet, Scratch, Target};
 use crate::field::PosedModel;
 
+/// Peak candidates evaluated per segment: the closest approaches to this many metaballs.
+const CANDIDATES: usize = 4;
+
 /// A line of sight: origin (a camera centre) and unit direction, world frame, metres.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct Ray {
@@ -77,37 +80,44 @@ impl Ray {
         if t1 <= t0 {
             return None;
         }
-        let step = 0.5 * posed.segment_min_radius(s);
-        let n = ((t1 - t0) / step).ceil().max(1.0) as usize;
-        let mut best_k = 0;
-        let mut best_f = -1.0;
-        for k in 0..=n {
-            let t = t0 + (t1 - t0) * k as f64 / n as f64;
+        // Candidates: where the ray passes closest to each metaball, then a bracket of
+        // the slope around the best one; a dense scan where no bracket is found.
+        let v_vec = *self.direction.as_ref();
+        let slope = |t: f64| {
+            posed
+                .segment_field_with_gradient(s, &self.point(t))
+                .1
+                .dot(&v_vec)
+        };
+        let mut candidates = Vec::with_capacity(16);
+        posed.segment_closest_approaches(s, &self.origin, &v_vec, &mut candidates);
+        // The metaballs the ray passes closest to (in their own metric) decide the peak.
+        candidates.sort_by(|a, b| a.1.total_cmp(&b.1));
+        candidates.truncate(CANDIDATES);
+        let (mut best_t, mut best_f) = (t0, -1.0);
+        for &(t, _) in &candidates {
+            let t = t.clamp(t0, t1);
             let f = posed.segment_field(s, &self.point(t));
             if f > best_f {
-                best_f = f;
-                best_k = k;
+                (best_t, best_f) = (t, f);
             }
         }
         if best_f <= 0.0 {
             return None;
         }
-        let at = |k: usize| t0 + (t1 - t0) * k as f64 / n as f64;
-        let slope = |t: f64| {
-            posed
-                .segment_field_with_gradient(s, &self.point(t))
-                .1
-                .dot(v)
+        let delta = 0.25 * posed.segment_min_radius(s);
+        let (lo, hi) = ((best_t - delta).max(t0), (best_t + delta).min(t1));
+        let (g_lo, g_hi) = (slope(lo), slope(hi));
+        let bracket = if g_lo >= 0.0 && g_hi <= 0.0 {
+            Some((lo, hi, g_lo, g_hi))
+        } else {
+            self.scan_bracket(posed, s, t0, t1, &slope)
         };
-        // Bracket the maximum between the neighbouring samples: slope ≥ 0 at `lo`, ≤ 0 at `hi`.
-        let (mut lo, mut hi) = (at(best_k.saturating_sub(1)), at((best_k + 1).min(n)));
-        let (mut g_lo, mut g_hi) = (slope(lo), slope(hi));
-        if g_lo < 0.0 || g_hi > 0.0 {
+        let Some((mut lo, mut hi, mut g_lo, mut g_hi)) = bracket else {
             // The peak sits at an end of the interval (the field still rises there).
-            let t = at(best_k);
-            return Some((t, posed.segment_field(s, &self.point(t))));
-        }
-        let mut t = at(best_k);
+            return Some((best_t, best_f));
+        };
+        let mut t = 0.5 * (lo + hi);
         for _ in 0..60 {
             // Secant on the slope, falling back to bisection when it leaves the bracket.
             let secant = if g_lo != g_hi {
@@ -121,7 +131,7 @@ impl Ray {
                 0.5 * (lo + hi)
             };
             let g = slope(t);
-            if g.abs() < 1e-13 || hi - lo < 1e-12 {
+            if g.abs() < 1e-12 || hi - lo < 1e-8 {
                 break;
             }
             if g > 0.0 {
@@ -133,6 +143,29 @@ impl Ray {
             }
         }
         Some((t, posed.segment_field(s, &self.point(t))))
+    }
+
+    /// Dense scan of `F_s` over `[t0, t1]` at half the segment's smallest metaball radius;
+    /// the slope bracket `(lo, hi, slope(lo), slope(hi))` around the best sample, or `None`
+    /// when the best sample is at an end of the interval.
+    fn scan_bracket(
+        &self,
+        posed: &PosedModel,
+        s: usize,
+        t0: f64,
+        t1: f64,
+        slope: &impl Fn(f64) -> f64,
+    ) -> Option<(f64, f64, f64, f64)> {
+        let step = 0.5 * posed.segment_min_radius(s);
+        let n = ((t1 - t0) / step).ceil().max(1.0) as usize;
+        let at = |k: usize| t0 + (t1 - t0) * k as f64 / n as f64;
+        let best = (0..=n)
+            .map(|k| (k, posed.segment_field(s, &self.point(at(k)))))
+            .fold((0, -1.0), |b, c| if c.1 > b.1 { c } else { b })
+            .0;
+        let (lo, hi) = (at(best.saturating_sub(1)), at((best + 1).min(n)));
+        let (g_lo, g_hi) = (slope(lo), slope(hi));
+        (g_lo >= 0.0 && g_hi <= 0.0).then_some((lo, hi, g_lo, g_hi))
     }
 }
 
