@@ -17,6 +17,9 @@ struct Args {
 enum Command {
     /// Run the built-in demonstration: models, meshes, pictures, synthetic data.
     Demo(cli::demo::DemoArgs),
+    /// Shape and motion from a capture folder: stereo, silhouettes, key-frame shape fit,
+    /// tracking; poses per frame and overlays.
+    Capture(cli::capture::CaptureArgs),
     /// Fit a model's pose (and optionally shape) to a point cloud.
     Fit(cli::fit::FitArgs),
     /// Work with body model files: check, mesh, picture.
@@ -32,6 +35,7 @@ fn main() -> anyhow::Result<()> {
     let args = Args::parse();
     match args.command {
         Command::Demo(args) => cli::demo::run(args),
+        Command::Capture(args) => cli::capture::run(args),
         Command::Fit(args) => cli::fit::run(args),
         Command::Model(cmd) => cli::model::run(cmd),
         Command::Disparity(args) => cli::vision::disparity(args),

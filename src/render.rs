@@ -212,6 +212,45 @@ pub fn silhouette(
     img
 }
 
+/// `image` with the outline of `model` (a silhouette, 255 = body) drawn in green and,
+/// when given, the outline of `observed` (a mask or a refined contour) in red: how well a
+/// fit agrees with a view, at a glance.
+pub fn overlay_outlines(
+    image: &RgbImage,
+    model: &image::GrayImage,
+    observed: Option<&image::GrayImage>,
+) -> RgbImage {
+    let mut out = image.clone();
+    let mut draw = |mask: &image::GrayImage, colour: [u8; 3]| {
+        let (w, h) = mask.dimensions();
+        for y in 0..h.min(out.height()) {
+            for x in 0..w.min(out.width()) {
+                let inside = |x: i64, y: i64| {
+                    x >= 0
+                        && y >= 0
+                        && (x as u32) < w
+                        && (y as u32) < h
+                        && mask.get_pixel(x as u32, y as u32)[0] >= 128
+                };
+                let (xi, yi) = (x as i64, y as i64);
+                if inside(xi, yi)
+                    && !(inside(xi - 1, yi)
+                        && inside(xi + 1, yi)
+                        && inside(xi, yi - 1)
+                        && inside(xi, yi + 1))
+                {
+                    out.put_pixel(x, y, Rgb(colour));
+                }
+            }
+        }
+    };
+    if let Some(obs) = observed {
+        draw(obs, [230, 40, 40]);
+    }
+    draw(model, [40, 230, 40]);
+    out
+}
+
 fn edge(a: &Vector3<f64>, b: &Vector3<f64>, p: &Vector3<f64>) -> f64 {
     (b.x - a.x) * (p.y - a.y) - (b.y - a.y) * (p.x - a.x)
 }

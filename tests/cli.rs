@@ -182,3 +182,52 @@ fn fit_command_fits_and_reports_failures() {
     );
     assert!(!err.contains("panicked"));
 }
+
+#[test]
+fn capture_command_fits_a_rendered_capture_and_draws_overlays() {
+    let capture = concat!(
+        env!("CARGO_MANIFEST_DIR"),
+        "/../shared/data/rendered/cesiumman_walk_trinocular"
+    );
+    assert!(
+        std::path::Path::new(capture).exists(),
+        "{capture} is missing: the tests read the shared data"
+    );
+    let out_dir = tmp("capture");
+    let out = softcap(&[
+        "capture",
+        capture,
+        "--frames",
+        "2",
+        "--keys",
+        "1",
+        "--overlays",
+        "-o",
+        out_dir.to_str().unwrap(),
+    ]);
+    let stdout = String::from_utf8_lossy(&out.stdout);
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    assert!(out_dir.join("poses/000001.json").exists());
+    assert!(out_dir.join("overlays/03/000001.png").exists());
+    // Every view's silhouette agreement is printed; the fit must overlap the masks well.
+    let ious: Vec<f64> = stdout
+        .lines()
+        .filter_map(|l| l.split("with the masks ").nth(1))
+        .map(|v| v.trim().parse().unwrap())
+        .collect();
+    assert_eq!(ious.len(), 3, "{stdout}");
+    assert!(ious.iter().all(|&v| v > 0.6), "{ious:?}");
+
+    let missing = softcap(&[
+        "capture",
+        "/nonexistent/capture",
+        "-o",
+        out_dir.to_str().unwrap(),
+    ]);
+    assert!(!missing.status.success());
+    assert!(String::from_utf8_lossy(&missing.stderr).contains("/nonexistent/capture"));
+}

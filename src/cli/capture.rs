@@ -1,0 +1,163 @@
+//! `softcap capture`: shape and motion from a capture folder.
+
+use std::path::PathBuf;
+
+use anyhow::Context;
+use clap::Args as ClapArgs;
+use softcap::capture::Capture;
+use softcap::contour::{ContourOptions, iou};
+use softcap::field::PosedModel;
+use softcap::io::pose as pose_io;
+use softcap::observation::{ObservationSet, PointCloud, RaySet};
+use softcap::pipeline::{
+    fit_observed_sequence, frame_observations, model_silhouette, standing_behind_surface,
+};
+use softcap::stereo::CloudOptions;
+
+use super::fit::Up;
+
+#[derive(ClapArgs)]
+pub struct CaptureArgs {
+    /// Capture folder: intri.yml, extri.yml, images/<cam>/<frame>, optional masks/.
+    capture: PathBuf,
+    /// Model file, or `human` / `quadruped`.
+    #[arg(long, default_value = "human")]
+    model: PathBuf,
+    /// The world's up axis (the public multi-view datasets are z-up).
+    #[arg(long, value_enum, default_value_t = Up::Z)]
+    up: Up,
+    /// Use only the first N frames.
+    #[arg(long)]
+    frames: Option<usize>,
+    /// Key frames for the shape fit.
+    #[arg(long, default_value_t = 3)]
+    keys: usize,
+    /// Ignore the masks (stereo points only).
+    #[arg(long)]
+    no_silhouettes: bool,
+    /// Also write, per camera and frame, the image with the fitted model's outline (green)
+    /// and the mask's (red).
+    #[arg(long)]
+    overlays: bool,
+    /// Output folder: poses/<frame>.json, overlays/<cam>/<frame>.png.
+    #[arg(short, long)]
+    output: PathBuf,
+}
+
+pub fn run(args: CaptureArgs) -> anyhow::Result<()> {
+    let model = super::load_model(&args.model)?.with_up(args.up.into());
+    let capture = Capture::open(&args.capture)?;
+    let names: Vec<String> = capture
+        .frames()
+        .iter()
+        .take(args.frames.unwrap_or(usize::MAX))
+        .cloned()
+        .collect();
+    anyhow::ensure!(!names.is_empty(), "{}: no frames", args.capture.display());
+    let mut clouds: Vec<PointCloud> = Vec::new();
+    let mut rays: Vec<Vec<RaySet>> = Vec::new();
+    for f in &names {
+        let (c, r) = frame_observations(
+            &capture,
+            f,
+            &CloudOptions::default(),
+            &ContourOptions::default(),
+        )
+        .with_context(|| format!("{}: frame {f}", args.capture.display()))?;
+        println!(
+            "frame {f}: {} stereo points, {} silhouette rays",
+            c.points().len(),
+            r.iter().map(|s| s.len()).sum::<usize>()
+        );
+        clouds.push(c);
+        rays.push(if args.no_silhouettes { Vec::new() } else { r });
+    }
+    let observations: Vec<Vec<&dyn ObservationSet>> = clouds
+        .iter()
+        .zip(&rays)
+        .map(|(c, r)| {
+            let mut v: Vec<&dyn ObservationSet> = vec![c];
+            v.extend(r.iter().map(|s| s as &dyn ObservationSet));
+            v
+        })
+        .collect();
+    let calib = capture.calibration();
+    let eye = calib
+        .names
+        .first()
+        .and_then(|n| calib.camera(n))
+        .map(|c| c.centre())
+        .context("the calibration has no cameras")?;
+    let result = fit_observed_sequence(&model, &observations, args.keys, |k| {
+        standing_behind_surface(&model, &clouds[k], &eye, 0.1)
+    });
+    println!(
+        "shape: {}",
+        model
+            .layout()
+            .names()
+            .iter()
+            .skip(model.layout().pose_len())
+            .zip(&result.shape.coefficients)
+            .map(|(n, c)| format!("{n} {c:.3}"))
+            .collect::<Vec<_>>()
+            .join(", ")
+    );
+    let mut ious = vec![(0.0, 0usize); calib.names.len()];
+    for (f, frame) in names.iter().zip(&result.frames) {
+        pose_io::write_pose(
+            &args.output.join("poses").join(format!("{f}.json")),
+            &model,
+            &frame.pose,
+            &result.shape,
+        )?;
+        let loaded = capture.load_frame(f)?;
+        let posed = PosedModel::new(&model, &frame.pose, &result.shape);
+        for (k, name) in calib.names.iter().enumerate() {
+            let (Some(camera), Some(image)) = (calib.camera(name), loaded.images.get(k)) else {
+                continue;
+            };
+            let silhouette = model_silhouette(&posed, camera, image.width(), image.height());
+            let mask = loaded.masks.as_ref().and_then(|m| m.get(k));
+            if let Some(mask) = mask {
+                ious[k].0 += iou(mask, &silhouette);
+                ious[k].1 += 1;
+            }
+            if args.overlays {
+                let img = softcap::render::overlay_outlines(image, &silhouette, mask);
+                let path = args
+                    .output
+                    .join("overlays")
+                    .join(name)
+                    .join(format!("{f}.png"));
+                softcap::io::write_atomic(&path, |out| {
+                    let mut buf = std::io::Cursor::new(Vec::new());
+                    img.write_to(&mut buf, image::ImageFormat::Png)
+                        .map_err(std::io::Error::other)?;
+                    out.write_all(buf.get_ref())
+                })?;
+            }
+        }
+        println!(
+            "frame {f}: {:.0} % of points within 2 cm of the skin, {} iterations{}",
+            frame.fit.inlier_fraction[0] * 100.0,
+            frame.fit.iterations(),
+            frame
+                .fit
+                .failure
+                .as_ref()
+                .map(|w| format!(", FAILED: {w}"))
+                .unwrap_or_default()
+        );
+    }
+    for (name, (sum, n)) in calib.names.iter().zip(&ious) {
+        if *n > 0 {
+            println!(
+                "camera {name}: mean IoU of the fitted model with the masks {:.3}",
+                sum / *n as f64
+            );
+        }
+    }
+    println!("poses in {}", args.output.join("poses").display());
+    Ok(())
+}
