@@ -14,9 +14,9 @@ use crate::solver::LmOptions;
 /// Options of [`track`].
 #[derive(Debug, Clone)]
 pub struct TrackOptions {
-    /// The per-frame fit. Default: a short wide stage over all DOFs on every 8th point,
-    /// at most 6 iterations of `F − L` on every 4th point, then one on all points
-    /// (each stopping at a 1e-4 relative cost decrease), with the weak prior holding
+    /// The per-frame fit. Default: at most 6 wide iterations over all DOFs on every 16th
+    /// point, at most 5 of `F − L` on every 8th point, then one on all points (each stage
+    /// stopping at a 1e-4 relative cost decrease), with the weak prior holding
     /// undetermined DOFs at the prediction; the inlier check on every 4th point.
     pub fit: FitOptions,
     /// Predict each start as `θ_t + (θ_t − θ_{t−1})` (clamped to the limits) instead of
@@ -33,16 +33,16 @@ impl Default for TrackOptions {
             fit: FitOptions {
                 stages: vec![
                     Stage {
-                        subsample: 8,
-                        ..Stage::wide(None, 8)
+                        subsample: 16,
+                        ..Stage::wide(None, 6)
                     },
                     Stage {
-                        subsample: 4,
+                        subsample: 8,
                         lm: LmOptions {
                             cost_tolerance: 1e-4,
-                            ..Stage::field(6).lm
+                            ..Stage::field(5).lm
                         },
-                        ..Stage::field(6)
+                        ..Stage::field(5)
                     },
                     Stage {
                         lm: LmOptions {
