@@ -33,6 +33,64 @@ fn look_at(eye: Point3<f64>, target: Point3<f64>) -> Camera {
     Camera::pinhole(700.0, (W - 1) as f64 / 2.0, (H - 1) as f64 / 2.0, r, t).unwrap()
 }
 
+/// Four cameras 90° apart on a 3 m circle, 0.3 m above the hips, looking at them.
+fn ring_cameras() -> Vec<Camera> {
+    let centre = Point3::new(0.0, 0.95, 0.0);
+    [0.0f64, 90.0, 180.0, 270.0]
+        .iter()
+        .map(|a| {
+            let a = a.to_radians();
+            look_at(
+                centre + Vector3::new(3.0 * a.sin(), 0.3, 3.0 * a.cos()),
+                centre,
+            )
+        })
+        .collect()
+}
+
+/// What the rig sees of the model at `pose` (neutral shape): stereo from the front pair
+/// (camera 0 and a second camera 0.35 m to its right) = skin points both see, 4 mm
+/// noise; and every camera's mask.
+fn observe(
+    model: &Model,
+    pose: &Pose,
+    cameras: &[Camera],
+    seed: u64,
+) -> (PointCloud, Vec<GrayImage>) {
+    let posed = PosedModel::new(model, pose, &model.neutral_shape());
+    let left = cameras[0].centre();
+    let right = left + Vector3::new(0.35, 0.0, 0.0);
+    let mut rng = StdRng::seed_from_u64(seed);
+    let (points, clean) = noisy_cloud(&posed, 8000, 0.004, 0.0, 0.0, &mut rng);
+    let seen: Vec<Point3<f64>> = points
+        .into_iter()
+        .zip(&clean)
+        .filter(|(_, c)| visible_from(&posed, &left, c) && visible_from(&posed, &right, c))
+        .map(|(p, _)| p)
+        .collect();
+    let skin = mesh::extract(&posed, &MeshOptions { voxel: 0.006 });
+    let masks = cameras
+        .iter()
+        .map(|c| render::silhouette(&skin, W, H, |p| c.project(p)))
+        .collect();
+    (PointCloud::new(seen, "front pair").unwrap(), masks)
+}
+
+/// Contour rays of every view.
+fn contour_rays(cameras: &[Camera], masks: &[GrayImage]) -> Vec<RaySet> {
+    cameras
+        .iter()
+        .zip(masks)
+        .map(|(c, m)| {
+            RaySet::contour(
+                rays_through(c, &outer_contour(m, &ContourOptions::default())),
+                "mask",
+            )
+            .unwrap()
+        })
+        .collect()
+}
+
 struct Scene {
     model: Model,
     truth: Pose,
@@ -54,36 +112,8 @@ fn scene() -> Scene {
         let i = model.layout().index_of(name).unwrap() - 3;
         truth.angles[i] = f64::to_radians(deg);
     }
-    let shape = model.neutral_shape();
-    let posed = PosedModel::new(&model, &truth, &shape);
-    let centre = Point3::new(0.0, 0.95, 0.0);
-    let cameras: Vec<Camera> = [0.0f64, 90.0, 180.0, 270.0]
-        .iter()
-        .map(|a| {
-            let a = a.to_radians();
-            look_at(
-                centre + Vector3::new(3.0 * a.sin(), 0.3, 3.0 * a.cos()),
-                centre,
-            )
-        })
-        .collect();
-    // Stereo from the front pair (0.35 m baseline): skin points both front cameras see.
-    let left = cameras[0].centre();
-    let right = left + Vector3::new(0.35, 0.0, 0.0);
-    let mut rng = StdRng::seed_from_u64(1);
-    let (points, clean) = noisy_cloud(&posed, 8000, 0.004, 0.0, 0.0, &mut rng);
-    let seen: Vec<Point3<f64>> = points
-        .into_iter()
-        .zip(&clean)
-        .filter(|(_, c)| visible_from(&posed, &left, c) && visible_from(&posed, &right, c))
-        .map(|(p, _)| p)
-        .collect();
-    let stereo = PointCloud::new(seen, "front pair").unwrap();
-    let skin = mesh::extract(&posed, &MeshOptions { voxel: 0.006 });
-    let masks = cameras
-        .iter()
-        .map(|c| render::silhouette(&skin, W, H, |p| c.project(p)))
-        .collect();
+    let cameras = ring_cameras();
+    let (stereo, masks) = observe(&model, &truth, &cameras, 1);
     Scene {
         model,
         truth,
@@ -102,18 +132,7 @@ struct Outcome {
 fn fit_shape(scene: &Scene, with_silhouettes: bool) -> Outcome {
     let model = &scene.model;
     let layout = model.layout();
-    let rays: Vec<RaySet> = scene
-        .cameras
-        .iter()
-        .zip(&scene.masks)
-        .map(|(c, m)| {
-            RaySet::contour(
-                rays_through(c, &outer_contour(m, &ContourOptions::default())),
-                "mask",
-            )
-            .unwrap()
-        })
-        .collect();
+    let rays = contour_rays(&scene.cameras, &scene.masks);
     let mut observations: Vec<&dyn ObservationSet> = vec![&scene.stereo];
     if with_silhouettes {
         observations.extend(rays.iter().map(|r| r as &dyn ObservationSet));
