@@ -460,8 +460,8 @@ impl<'m> PosedModel<'m> {
             let cols = &self.columns[self.segments[s].columns.clone()];
             let first = columns.is_empty();
             // Position in the output of each of this segment's slots.
-            let mut at = [usize::MAX; 64];
-            for (slot, &c) in cols.iter().enumerate().take(64) {
+            let mut at = vec![usize::MAX; cols.len()];
+            for (slot, &c) in cols.iter().enumerate() {
                 at[slot] = if first {
                     columns.push(c);
                     derivatives.push(0.0);
@@ -477,13 +477,7 @@ impl<'m> PosedModel<'m> {
                     }
                 };
             }
-            self.fill_slots(s, &x.coords, &local, |slot, v| {
-                if let Some(&k) = at.get(slot) {
-                    if k != usize::MAX {
-                        derivatives[k] += v;
-                    }
-                }
-            });
+            self.fill_slots(s, &x.coords, &local, |slot, v| derivatives[at[slot]] += v);
         }
         total
     }

@@ -397,7 +397,10 @@ impl<'a> FitProblem<'a> {
         }
     }
 
-    /// The objective at `params`; the weights must have been computed or set.
+    /// The objective at `params`.
+    ///
+    /// # Panics
+    /// When the weights were neither computed (by a solve) nor set.
     pub fn objective(&self, params: &[f64]) -> f64 {
         let weights = self
             .weights
