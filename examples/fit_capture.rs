@@ -14,9 +14,8 @@ use softcap::capture::Capture;
 use softcap::contour::{ContourOptions, iou};
 use softcap::field::PosedModel;
 use softcap::model::Model;
-use softcap::observation::{ObservationSet, PointCloud, RaySet};
 use softcap::pipeline::{
-    fit_observed_sequence, frame_observations, model_silhouette, skin_distances,
+    CaptureObservations, fit_observed_sequence, model_silhouettes, skin_distances,
     standing_behind_surface,
 };
 use softcap::skeleton::Axis;
@@ -39,41 +38,27 @@ fn main() -> anyhow::Result<()> {
     let names: Vec<String> = capture.frames().iter().take(limit).cloned().collect();
     let model = Model::human().with_up(Axis::Z);
     let t = std::time::Instant::now();
-    let mut clouds: Vec<PointCloud> = Vec::new();
-    let mut rays: Vec<Vec<RaySet>> = Vec::new();
-    for f in &names {
-        let (c, r) = frame_observations(
-            &capture,
-            f,
-            &CloudOptions::default(),
-            &ContourOptions::default(),
-        )?;
-        clouds.push(c);
-        rays.push(r);
-    }
+    let seen = CaptureObservations::load(
+        &capture,
+        &names,
+        &CloudOptions::default(),
+        &ContourOptions::default(),
+        |_, _, _| {},
+    )?;
+    let (clouds, rays) = (&seen.clouds, &seen.rays);
     println!(
         "{} frames: {:.0} stereo points and {:.0} silhouette rays per frame on average ({:.1} s)",
         names.len(),
         clouds.iter().map(|c| c.points().len()).sum::<usize>() as f64 / names.len() as f64,
         rays.iter()
-            .map(|r| r.iter().map(|s| s.len()).sum::<usize>())
+            .map(|r| r.iter().map(|s| s.rays().len()).sum::<usize>())
             .sum::<usize>() as f64
             / names.len() as f64,
         t.elapsed().as_secs_f64()
     );
     let calib = capture.calibration();
     for with_silhouettes in [false, true] {
-        let observations: Vec<Vec<&dyn ObservationSet>> = clouds
-            .iter()
-            .zip(&rays)
-            .map(|(c, r)| {
-                let mut v: Vec<&dyn ObservationSet> = vec![c];
-                if with_silhouettes {
-                    v.extend(r.iter().map(|s| s as &dyn ObservationSet));
-                }
-                v
-            })
-            .collect();
+        let observations = seen.sets(with_silhouettes);
         let t = std::time::Instant::now();
         let eye = calib
             .camera(&calib.names[0])
@@ -101,13 +86,18 @@ fn main() -> anyhow::Result<()> {
             let posed = PosedModel::new(&model, &frame.pose, &result.shape);
             let loaded = capture.load_frame(f)?;
             if let Some(masks) = &loaded.masks {
-                for (k, (name, mask)) in calib.names.iter().zip(masks).enumerate() {
-                    if let Some(camera) = calib.camera(name) {
-                        ious[k] += iou(
-                            mask,
-                            &model_silhouette(&posed, camera, mask.width(), mask.height()),
-                        );
-                    }
+                let views: Vec<_> = calib
+                    .names
+                    .iter()
+                    .zip(masks)
+                    .filter_map(|(name, m)| Some((calib.camera(name)?, m.width(), m.height())))
+                    .collect();
+                for (k, (mask, silhouette)) in masks
+                    .iter()
+                    .zip(model_silhouettes(&posed, &views))
+                    .enumerate()
+                {
+                    ious[k] += iou(mask, &silhouette);
                 }
             }
             let gt = root.join("gt/meshes").join(format!("{f}.ply"));

@@ -13,44 +13,10 @@
 use std::path::PathBuf;
 use std::time::Instant;
 
-use nalgebra::Point3;
-use rayon::prelude::*;
 use softcap::capture::Capture;
 use softcap::io::ply::read_mesh;
+use softcap::mesh::distances_to_mesh;
 use softcap::stereo::{CloudOptions, StereoRig};
-
-/// Closest point of triangle (a, b, c) to p (Ericson, Real-Time Collision Detection §5.1.5).
-fn closest(p: &Point3<f64>, a: &Point3<f64>, b: &Point3<f64>, c: &Point3<f64>) -> Point3<f64> {
-    let (ab, ac, ap) = (b - a, c - a, p - a);
-    let (d1, d2) = (ab.dot(&ap), ac.dot(&ap));
-    if d1 <= 0.0 && d2 <= 0.0 {
-        return *a;
-    }
-    let bp = p - b;
-    let (d3, d4) = (ab.dot(&bp), ac.dot(&bp));
-    if d3 >= 0.0 && d4 <= d3 {
-        return *b;
-    }
-    let vc = d1 * d4 - d3 * d2;
-    if vc <= 0.0 && d1 >= 0.0 && d3 <= 0.0 {
-        return a + ab * (d1 / (d1 - d3));
-    }
-    let cp = p - c;
-    let (d5, d6) = (ab.dot(&cp), ac.dot(&cp));
-    if d6 >= 0.0 && d5 <= d6 {
-        return *c;
-    }
-    let vb = d5 * d2 - d1 * d6;
-    if vb <= 0.0 && d2 >= 0.0 && d6 <= 0.0 {
-        return a + ac * (d2 / (d2 - d6));
-    }
-    let va = d3 * d6 - d5 * d4;
-    if va <= 0.0 && (d4 - d3) >= 0.0 && (d5 - d6) >= 0.0 {
-        return b + (c - b) * ((d4 - d3) / ((d4 - d3) + (d5 - d6)));
-    }
-    let denom = 1.0 / (va + vb + vc);
-    a + ab * (vb * denom) + ac * (vc * denom)
-}
 
 fn main() -> Result<(), Box<dyn std::error::Error>> {
     let args: Vec<String> = std::env::args().collect();
@@ -99,18 +65,7 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
         let (points, _) = rig.cloud(&frame, &options)?;
         let ms = 1e3 * t.elapsed().as_secs_f64();
         let mesh = read_mesh(&dir.join("gt/meshes").join(format!("{name}.ply")))?;
-        let mut d: Vec<f64> = points
-            .par_iter()
-            .map(|p| {
-                mesh.triangles
-                    .iter()
-                    .map(|t| {
-                        let [a, b, c] = t.map(|i| mesh.vertices[i as usize]);
-                        (p - closest(p, &a, &b, &c)).norm()
-                    })
-                    .fold(f64::MAX, f64::min)
-            })
-            .collect();
+        let mut d = distances_to_mesh(&points, &mesh);
         d.sort_by(f64::total_cmp);
         let within = d.iter().filter(|&&v| v <= 0.01).count();
         total += d.len();

@@ -157,6 +157,66 @@ pub fn sample_triangles(mesh: &TriMesh, n: usize, rng: &mut impl rand::Rng) -> V
         .collect()
 }
 
+/// Closest point of triangle (a, b, c) to p (Ericson, Real-Time Collision Detection §5.1.5).
+pub fn closest_point_on_triangle(
+    p: &Point3<f64>,
+    a: &Point3<f64>,
+    b: &Point3<f64>,
+    c: &Point3<f64>,
+) -> Point3<f64> {
+    let (ab, ac, ap) = (b - a, c - a, p - a);
+    let (d1, d2) = (ab.dot(&ap), ac.dot(&ap));
+    if d1 <= 0.0 && d2 <= 0.0 {
+        return *a;
+    }
+    let bp = p - b;
+    let (d3, d4) = (ab.dot(&bp), ac.dot(&bp));
+    if d3 >= 0.0 && d4 <= d3 {
+        return *b;
+    }
+    let vc = d1 * d4 - d3 * d2;
+    if vc <= 0.0 && d1 >= 0.0 && d3 <= 0.0 {
+        return a + ab * (d1 / (d1 - d3));
+    }
+    let cp = p - c;
+    let (d5, d6) = (ab.dot(&cp), ac.dot(&cp));
+    if d6 >= 0.0 && d5 <= d6 {
+        return *c;
+    }
+    let vb = d5 * d2 - d1 * d6;
+    if vb <= 0.0 && d2 >= 0.0 && d6 <= 0.0 {
+        return a + ac * (d2 / (d2 - d6));
+    }
+    let va = d3 * d6 - d5 * d4;
+    if va <= 0.0 && (d4 - d3) >= 0.0 && (d5 - d6) >= 0.0 {
+        return b + (c - b) * ((d4 - d3) / ((d4 - d3) + (d5 - d6)));
+    }
+    let denom = 1.0 / (va + vb + vc);
+    a + ab * (vb * denom) + ac * (vc * denom)
+}
+
+/// Distance (m) from each point to the nearest triangle of `mesh` (exact, brute force
+/// with a bounding-sphere rejection per triangle; parallel). For scoring clouds and fits
+/// against a true surface.
+pub fn distances_to_mesh(points: &[Point3<f64>], mesh: &TriMesh) -> Vec<f64> {
+    points
+        .par_iter()
+        .map(|p| {
+            let mut best = f64::MAX;
+            for t in &mesh.triangles {
+                let [a, b, c] = t.map(|i| mesh.vertices[i as usize]);
+                // Cheap rejection by the triangle's bounding sphere about a.
+                let reach = (b - a).norm().max((c - a).norm());
+                if (p - a).norm() - reach > best {
+                    continue;
+                }
+                best = best.min((p - closest_point_on_triangle(p, &a, &b, &c)).norm());
+            }
+            best
+        })
+        .collect()
+}
+
 /// Signed volume enclosed by a closed triangle mesh (positive for outward normals).
 pub fn signed_volume(vertices: &[Point3<f64>], triangles: &[[u32; 3]]) -> f64 {
     triangles
@@ -225,6 +285,30 @@ pub fn topology(mesh: &TriMesh) -> Topology {
 mod tests {
     use super::*;
     use crate::model::Model;
+
+    #[test]
+    fn distances_to_a_triangle_are_exact() {
+        let mesh = TriMesh {
+            vertices: vec![
+                Point3::new(0.0, 0.0, 0.0),
+                Point3::new(1.0, 0.0, 0.0),
+                Point3::new(0.0, 1.0, 0.0),
+            ],
+            triangles: vec![[0, 1, 2]],
+            labels: None,
+        };
+        let points = [
+            Point3::new(0.2, 0.2, 0.5),   // above the face
+            Point3::new(-1.0, -1.0, 0.0), // nearest the corner at the origin
+            Point3::new(0.5, -2.0, 0.0),  // nearest the edge on the x axis
+            Point3::new(1.0, 1.0, 0.0),   // nearest the hypotenuse
+        ];
+        let d = distances_to_mesh(&points, &mesh);
+        let expected = [0.5, 2f64.sqrt(), 2.0, 0.5f64.sqrt()];
+        for (got, want) in d.iter().zip(expected) {
+            assert!((got - want).abs() < 1e-12, "{got} vs {want}");
+        }
+    }
 
     #[test]
     fn human_mesh_is_closed_one_piece_per_segment_and_person_sized() {

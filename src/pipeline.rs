@@ -195,17 +195,77 @@ pub enum PipelineError {
     Observation(#[from] crate::observation::ObservationError),
     #[error("camera `{0}` of the masks is not in the calibration")]
     NoCamera(String),
+    #[error("frame {frame}: {source}")]
+    Frame {
+        frame: String,
+        #[source]
+        source: Box<PipelineError>,
+    },
 }
 
-/// The silhouette of a posed model in a camera (255 = body), by rasterising its mesh.
-pub fn model_silhouette(
+/// The silhouettes of a posed model in several views (255 = body): its skin is meshed
+/// once and rasterised through each `(camera, width, height)`.
+pub fn model_silhouettes(
     posed: &PosedModel,
-    camera: &Camera,
-    width: u32,
-    height: u32,
-) -> image::GrayImage {
+    views: &[(&Camera, u32, u32)],
+) -> Vec<image::GrayImage> {
     let skin = crate::mesh::extract(posed, &crate::mesh::MeshOptions { voxel: 0.008 });
-    crate::render::silhouette(&skin, width, height, |p| camera.project(p))
+    views
+        .iter()
+        .map(|(camera, w, h)| crate::render::silhouette(&skin, *w, *h, |p| camera.project(p)))
+        .collect()
+}
+
+/// The observations of a run of capture frames (see [`frame_observations`]).
+pub struct CaptureObservations {
+    pub frames: Vec<String>,
+    pub clouds: Vec<PointCloud>,
+    /// Per frame, one contour-ray set per camera with a mask.
+    pub rays: Vec<Vec<RaySet>>,
+}
+
+impl CaptureObservations {
+    /// Loads `frames` of `capture`; `on_frame` sees each frame's observations as they come.
+    pub fn load(
+        capture: &Capture,
+        frames: &[String],
+        stereo: &CloudOptions,
+        contour: &ContourOptions,
+        mut on_frame: impl FnMut(&str, &PointCloud, &[RaySet]),
+    ) -> Result<CaptureObservations, PipelineError> {
+        let (mut clouds, mut rays) = (Vec::new(), Vec::new());
+        for f in frames {
+            let (c, r) = frame_observations(capture, f, stereo, contour).map_err(|e| {
+                PipelineError::Frame {
+                    frame: f.clone(),
+                    source: Box::new(e),
+                }
+            })?;
+            on_frame(f, &c, &r);
+            clouds.push(c);
+            rays.push(r);
+        }
+        Ok(CaptureObservations {
+            frames: frames.to_vec(),
+            clouds,
+            rays,
+        })
+    }
+
+    /// Per frame: the stereo cloud and, when asked, the silhouette rays.
+    pub fn sets(&self, with_silhouettes: bool) -> Vec<Vec<&dyn ObservationSet>> {
+        self.clouds
+            .iter()
+            .zip(&self.rays)
+            .map(|(c, r)| {
+                let mut v: Vec<&dyn ObservationSet> = vec![c];
+                if with_silhouettes {
+                    v.extend(r.iter().map(|s| s as &dyn ObservationSet));
+                }
+                v
+            })
+            .collect()
+    }
 }
 
 /// Distances (m) of `points` to the skin of a posed model (see

@@ -4,73 +4,15 @@
 
 use std::path::PathBuf;
 
-use nalgebra::{Point3, Vector3};
-use rayon::prelude::*;
+use nalgebra::Point3;
 use softcap::capture::Capture;
 use softcap::io::ply::read_mesh;
+use softcap::mesh::distances_to_mesh;
 use softcap::stereo::{CloudOptions, StereoRig};
 
 fn capture_dir() -> PathBuf {
     PathBuf::from(env!("CARGO_MANIFEST_DIR"))
         .join("../shared/data/rendered/cesiumman_walk_trinocular")
-}
-
-/// Closest point of triangle (a, b, c) to p (Ericson, Real-Time Collision Detection §5.1.5).
-fn closest_on_triangle(
-    p: &Point3<f64>,
-    a: &Point3<f64>,
-    b: &Point3<f64>,
-    c: &Point3<f64>,
-) -> Point3<f64> {
-    let (ab, ac, ap) = (b - a, c - a, p - a);
-    let (d1, d2) = (ab.dot(&ap), ac.dot(&ap));
-    if d1 <= 0.0 && d2 <= 0.0 {
-        return *a;
-    }
-    let bp = p - b;
-    let (d3, d4) = (ab.dot(&bp), ac.dot(&bp));
-    if d3 >= 0.0 && d4 <= d3 {
-        return *b;
-    }
-    let vc = d1 * d4 - d3 * d2;
-    if vc <= 0.0 && d1 >= 0.0 && d3 <= 0.0 {
-        return a + ab * (d1 / (d1 - d3));
-    }
-    let cp = p - c;
-    let (d5, d6) = (ab.dot(&cp), ac.dot(&cp));
-    if d6 >= 0.0 && d5 <= d6 {
-        return *c;
-    }
-    let vb = d5 * d2 - d1 * d6;
-    if vb <= 0.0 && d2 >= 0.0 && d6 <= 0.0 {
-        return a + ac * (d2 / (d2 - d6));
-    }
-    let va = d3 * d6 - d5 * d4;
-    if va <= 0.0 && (d4 - d3) >= 0.0 && (d5 - d6) >= 0.0 {
-        return b + (c - b) * ((d4 - d3) / ((d4 - d3) + (d5 - d6)));
-    }
-    let denom = 1.0 / (va + vb + vc);
-    a + ab * (vb * denom) + ac * (vc * denom)
-}
-
-fn distances(points: &[Point3<f64>], vertices: &[Point3<f64>], triangles: &[[u32; 3]]) -> Vec<f64> {
-    points
-        .par_iter()
-        .map(|p| {
-            let mut best = f64::MAX;
-            for t in triangles {
-                let [a, b, c] = t.map(|i| vertices[i as usize]);
-                // Cheap rejection by the triangle's bounding sphere about a.
-                let reach = (b - a).norm().max((c - a).norm());
-                if (p - a).norm() - reach > best {
-                    continue;
-                }
-                let q: Vector3<f64> = p - closest_on_triangle(p, &a, &b, &c);
-                best = best.min(q.norm());
-            }
-            best
-        })
-        .collect()
 }
 
 #[test]
@@ -95,7 +37,7 @@ fn trinocular_cloud_lies_on_the_true_surface() {
         });
         let (points, reports) = rig.cloud(&frame, &options).unwrap();
         let mesh = read_mesh(&dir.join("gt/meshes").join(format!("{frame_name}.ply"))).unwrap();
-        let d = distances(&points, &mesh.vertices, &mesh.triangles);
+        let d = distances_to_mesh(&points, &mesh);
         let within = d.iter().filter(|&&v| v <= 0.01).count() as f64 / d.len().max(1) as f64;
         let mut sorted = d.clone();
         sorted.sort_by(f64::total_cmp);
@@ -142,7 +84,7 @@ fn predicted_body_bounds_replace_masks() {
         ..CloudOptions::default()
     };
     let (points, _) = rig.cloud_within(&frame, &options, Some(&bounds)).unwrap();
-    let d = distances(&points, &mesh.vertices, &mesh.triangles);
+    let d = distances_to_mesh(&points, &mesh);
     let within = d.iter().filter(|&&v| v <= 0.01).count() as f64 / d.len().max(1) as f64;
     println!(
         "predicted bounds, no masks: {} points, {:.1} % within 1 cm",

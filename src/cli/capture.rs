@@ -8,9 +8,8 @@ use softcap::capture::Capture;
 use softcap::contour::{ContourOptions, iou};
 use softcap::field::PosedModel;
 use softcap::io::pose as pose_io;
-use softcap::observation::{ObservationSet, PointCloud, RaySet};
 use softcap::pipeline::{
-    fit_observed_sequence, frame_observations, model_silhouette, standing_behind_surface,
+    CaptureObservations, fit_observed_sequence, model_silhouettes, standing_behind_surface,
 };
 use softcap::stereo::CloudOptions;
 
@@ -54,33 +53,21 @@ pub fn run(args: CaptureArgs) -> anyhow::Result<()> {
         .cloned()
         .collect();
     anyhow::ensure!(!names.is_empty(), "{}: no frames", args.capture.display());
-    let mut clouds: Vec<PointCloud> = Vec::new();
-    let mut rays: Vec<Vec<RaySet>> = Vec::new();
-    for f in &names {
-        let (c, r) = frame_observations(
-            &capture,
-            f,
-            &CloudOptions::default(),
-            &ContourOptions::default(),
-        )
-        .with_context(|| format!("{}: frame {f}", args.capture.display()))?;
-        println!(
-            "frame {f}: {} stereo points, {} silhouette rays",
-            c.points().len(),
-            r.iter().map(|s| s.len()).sum::<usize>()
-        );
-        clouds.push(c);
-        rays.push(if args.no_silhouettes { Vec::new() } else { r });
-    }
-    let observations: Vec<Vec<&dyn ObservationSet>> = clouds
-        .iter()
-        .zip(&rays)
-        .map(|(c, r)| {
-            let mut v: Vec<&dyn ObservationSet> = vec![c];
-            v.extend(r.iter().map(|s| s as &dyn ObservationSet));
-            v
-        })
-        .collect();
+    let seen = CaptureObservations::load(
+        &capture,
+        &names,
+        &CloudOptions::default(),
+        &ContourOptions::default(),
+        |f, c, r| {
+            println!(
+                "frame {f}: {} stereo points, {} silhouette rays",
+                c.points().len(),
+                r.iter().map(|s| s.rays().len()).sum::<usize>()
+            )
+        },
+    )
+    .with_context(|| args.capture.display().to_string())?;
+    let observations = seen.sets(!args.no_silhouettes);
     let calib = capture.calibration();
     let eye = calib
         .names
@@ -89,7 +76,7 @@ pub fn run(args: CaptureArgs) -> anyhow::Result<()> {
         .map(|c| c.centre())
         .context("the calibration has no cameras")?;
     let result = fit_observed_sequence(&model, &observations, args.keys, |k| {
-        standing_behind_surface(&model, &clouds[k], &eye, 0.1)
+        standing_behind_surface(&model, &seen.clouds[k], &eye, 0.1)
     });
     println!(
         "shape: {}",
@@ -113,18 +100,28 @@ pub fn run(args: CaptureArgs) -> anyhow::Result<()> {
         )?;
         let loaded = capture.load_frame(f)?;
         let posed = PosedModel::new(&model, &frame.pose, &result.shape);
-        for (k, name) in calib.names.iter().enumerate() {
-            let (Some(camera), Some(image)) = (calib.camera(name), loaded.images.get(k)) else {
-                continue;
-            };
-            let silhouette = model_silhouette(&posed, camera, image.width(), image.height());
+        // Cameras with an image, in calibration order, and the model seen by each.
+        let views: Vec<(usize, &str, &softcap::camera::Camera, &image::RgbImage)> = calib
+            .names
+            .iter()
+            .enumerate()
+            .filter_map(|(k, name)| {
+                Some((k, name.as_str(), calib.camera(name)?, loaded.images.get(k)?))
+            })
+            .collect();
+        let sizes: Vec<_> = views
+            .iter()
+            .map(|v| (v.2, v.3.width(), v.3.height()))
+            .collect();
+        let silhouettes = model_silhouettes(&posed, &sizes);
+        for ((k, name, _, image), silhouette) in views.into_iter().zip(&silhouettes) {
             let mask = loaded.masks.as_ref().and_then(|m| m.get(k));
             if let Some(mask) = mask {
-                ious[k].0 += iou(mask, &silhouette);
+                ious[k].0 += iou(mask, silhouette);
                 ious[k].1 += 1;
             }
             if args.overlays {
-                let img = softcap::render::overlay_outlines(image, &silhouette, mask);
+                let img = softcap::render::overlay_outlines(image, silhouette, mask);
                 let path = args
                     .output
                     .join("overlays")
