@@ -124,14 +124,7 @@ fn normal_equations_4000(bencher: Bencher) {
     let seq = SequenceLayout::new(&model, 1);
     let params = seq.assemble(&[pose.to_params(&model.neutral_shape())]);
     let free = seq.in_every_frame(&(0..model.layout().pose_len()).collect::<Vec<_>>());
-    let mut problem = FitProblem::new(
-        &model,
-        &frames,
-        Residual::Field,
-        None,
-        softcap::observation::FieldMode::Max,
-        true,
-    );
+    let mut problem = FitProblem::new(&model, &frames, Residual::Field, None, true);
     bencher.bench_local(|| divan::black_box(problem.normal_equations(&params, &free).cost));
 }
 
@@ -145,7 +138,7 @@ fn normal_equations_silhouette_rays(bencher: Bencher) {
     use softcap::contour::{ContourOptions, outer_contour, rays_through};
     use softcap::fit::{FitProblem, Frame, Residual, SequenceLayout};
     use softcap::mesh::{self, MeshOptions};
-    use softcap::observation::{FieldMode, ObservationSet, RaySet};
+    use softcap::observation::{ObservationSet, RaySet};
     use softcap::solver::Problem;
     let (model, pose, _) = setup();
     let posed = PosedModel::new(&model, &pose, &model.neutral_shape());
@@ -181,6 +174,6 @@ fn normal_equations_silhouette_rays(bencher: Bencher) {
     let seq = SequenceLayout::new(&model, 1);
     let params = seq.assemble(&[pose.to_params(&model.neutral_shape())]);
     let free = seq.in_every_frame(&(0..model.layout().pose_len()).collect::<Vec<_>>());
-    let mut problem = FitProblem::new(&model, &frames, Residual::Field, None, FieldMode::Max, true);
+    let mut problem = FitProblem::new(&model, &frames, Residual::Field, None, true);
     bencher.bench_local(|| divan::black_box(problem.normal_equations(&params, &free).cost));
 }

@@ -13,7 +13,7 @@ use rand::{SeedableRng, rngs::StdRng};
 use softcap::field::PosedModel;
 use softcap::fit::{FitOptions, FitProblem, Frame, Residual, SequenceLayout, fit};
 use softcap::model::Model;
-use softcap::observation::{FieldMode, PointCloud};
+use softcap::observation::PointCloud;
 use softcap::synthetic::{noisy_cloud, perturb_pose, random_pose};
 
 fn main() {
@@ -59,8 +59,7 @@ fn main() {
                 let t = Instant::now();
                 let result = fit(&model, &frames, &init, &free, &options);
                 times.push(t.elapsed().as_secs_f64());
-                let mut problem =
-                    FitProblem::new(&model, &frames, Residual::Field, None, FieldMode::Max, true);
+                let mut problem = FitProblem::new(&model, &frames, Residual::Field, None, true);
                 problem.set_weights(result.weights.clone());
                 let ratio = problem.objective(&result.params)
                     / problem.objective(&seq.assemble(&[truth.to_params(&shape)]));

@@ -11,7 +11,7 @@ use rand::{SeedableRng, rngs::StdRng};
 use softcap::field::PosedModel;
 use softcap::fit::{FitOptions, FitProblem, Frame, Residual, SequenceLayout, fit};
 use softcap::model::Model;
-use softcap::observation::{FieldMode, PointCloud};
+use softcap::observation::PointCloud;
 use softcap::synthetic::{noisy_cloud, perturb_pose, random_pose};
 
 fn main() {
@@ -49,8 +49,7 @@ fn main() {
             &free,
             &FitOptions::default(),
         );
-        let mut problem =
-            FitProblem::new(&model, &frames, Residual::Field, None, FieldMode::Max, true);
+        let mut problem = FitProblem::new(&model, &frames, Residual::Field, None, true);
         problem.set_weights(result.weights.clone());
         let ratio = problem.objective(&result.params) / problem.objective(&truth_params);
         if ratio > 1.01 {

@@ -298,16 +298,6 @@ impl<'m> PosedModel<'m> {
         }
     }
 
-    /// `Σ_s F_s(x)` over the segments whose bound holds `x`.
-    pub fn summed_field(&self, x: &Point3<f64>) -> f64 {
-        (0..self.segments.len())
-            .filter_map(|s| {
-                self.to_segment(s, &x.coords)
-                    .map(|y| self.segment_field_local(s, &y))
-            })
-            .sum()
-    }
-
     /// `F(x) = max_s F_s(x)` and the segment attaining it.
     pub fn field(&self, x: &Point3<f64>) -> FieldSample {
         let mut best = FieldSample::OUTSIDE;
@@ -432,54 +422,6 @@ impl<'m> PosedModel<'m> {
         let (gz, z) = (&local.grad_z, &local.z);
         add(seg.length_slot, -gz.y * z.y * seg.inv_scale.y);
         add(seg.width_slot, -(gz.x * z.x + gz.z * z.z) * seg.inv_scale.x);
-    }
-
-    /// `Σ_s F_s(x)` over every segment whose bound holds `x` — the field *blended across*
-    /// segments, which the skin is not, but which gives every nearby segment a share of
-    /// the pull of a point (used by the wide first stages of a fit, where the closest
-    /// segment is often the wrong one). Fills `columns`/`derivatives` with
-    /// `∂(Σ_s F_s)/∂Θ` (columns unique, layout indices); returns the sum.
-    pub fn summed_sparse_row(
-        &self,
-        x: &Point3<f64>,
-        columns: &mut Vec<usize>,
-        derivatives: &mut Vec<f64>,
-    ) -> f64 {
-        columns.clear();
-        derivatives.clear();
-        let mut total = 0.0;
-        for s in 0..self.segments.len() {
-            let Some(y) = self.to_segment(s, &x.coords) else {
-                continue;
-            };
-            let local = self.local_with_gradient(s, &y);
-            if local.value == 0.0 {
-                continue;
-            }
-            total += local.value;
-            let cols = &self.columns[self.segments[s].columns.clone()];
-            let first = columns.is_empty();
-            // Position in the output of each of this segment's slots.
-            let mut at = vec![usize::MAX; cols.len()];
-            for (slot, &c) in cols.iter().enumerate() {
-                at[slot] = if first {
-                    columns.push(c);
-                    derivatives.push(0.0);
-                    slot
-                } else {
-                    match columns.iter().position(|&o| o == c) {
-                        Some(k) => k,
-                        None => {
-                            columns.push(c);
-                            derivatives.push(0.0);
-                            columns.len() - 1
-                        }
-                    }
-                };
-            }
-            self.fill_slots(s, &x.coords, &local, |slot, v| derivatives[at[slot]] += v);
-        }
-        total
     }
 
     /// The sparse Jacobian row of `F_s` for a chosen segment, in the order of
@@ -780,32 +722,6 @@ mod tests {
         assert_eq!(s.segment, None);
         assert_eq!(s.residual(), -LEVEL);
         assert!(row.iter().all(|&v| v == 0.0));
-    }
-
-    #[test]
-    fn summed_field_rows_match_finite_differences() {
-        let model = Model::human();
-        let mut rng = StdRng::seed_from_u64(8);
-        let pose = random_pose(&model, &mut rng, 0.8, 0.1);
-        let params = pose.to_params(&model.neutral_shape());
-        let posed = PosedModel::from_params(&model, &params);
-        let n = model.layout().len();
-        let (mut cols, mut vals) = (Vec::new(), Vec::new());
-        for (p, _) in sample_surface(&posed, 30, &mut rng) {
-            let v = posed.summed_sparse_row(&p, &mut cols, &mut vals);
-            assert!(v >= posed.field(&p).value);
-            let mut analytic = vec![0.0; n];
-            for (c, d) in cols.iter().zip(&vals) {
-                analytic[*c] += d;
-            }
-            let numeric = central_difference(
-                |q| PosedModel::from_params(&model, q).summed_field(&p),
-                &params,
-                1e-6,
-            );
-            let check = compare_jacobians(&analytic, &numeric, n);
-            assert!(check.max_relative_error < 1e-6, "{check:?}");
-        }
     }
 
     #[test]

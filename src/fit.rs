@@ -34,7 +34,7 @@ use rayon::prelude::*;
 
 use crate::field::PosedModel;
 use crate::model::Model;
-use crate::observation::{FieldMode, ObservationSet, Scratch, Target};
+use crate::observation::{ObservationSet, Scratch, Target};
 use crate::primitive::LEVEL;
 use crate::solver::{self, LmOptions, NormalEquations, Problem, Report};
 
@@ -57,9 +57,6 @@ pub struct Stage {
     /// no shape: errors compound down the kinematic chains, so the trunk is placed before
     /// the limbs. `None`: every free parameter.
     pub max_depth: Option<usize>,
-    /// The field observations measure (wide and final stages alike use the skin's
-    /// `max_s F_s`; the blended `Σ_s F_s` was measured to shrink the basin).
-    pub field: FieldMode,
     /// Use every `subsample`-th observation of each set (1: all). Early stages only need
     /// the gist of the data.
     pub subsample: usize,
@@ -73,7 +70,6 @@ impl Stage {
             residual: Residual::LogField,
             robust_scale: Some(0.5),
             max_depth,
-            field: FieldMode::Max,
             subsample: 1,
             lm: LmOptions {
                 max_iterations,
@@ -90,7 +86,6 @@ impl Stage {
             residual: Residual::Field,
             robust_scale: None,
             max_depth: None,
-            field: FieldMode::Max,
             subsample: 1,
             lm: LmOptions {
                 max_iterations,
@@ -245,7 +240,6 @@ pub struct FitProblem<'a> {
     layout: SequenceLayout,
     residual: Residual,
     robust_scale: Option<f64>,
-    field: FieldMode,
     stride: usize,
     /// `c_t` per frame and observation set; computed by the first assembly (Eq. 6 at the
     /// start of the solve) unless set.
@@ -330,7 +324,6 @@ impl<'a> FitProblem<'a> {
         frames: &'a [Frame<'a>],
         residual: Residual,
         robust_scale: Option<f64>,
-        field: FieldMode,
         parallel: bool,
     ) -> FitProblem<'a> {
         FitProblem {
@@ -339,7 +332,6 @@ impl<'a> FitProblem<'a> {
             layout: SequenceLayout::new(model, frames.len()),
             residual,
             robust_scale,
-            field,
             stride: 1,
             weights: None,
             parallel,
@@ -416,7 +408,7 @@ impl<'a> FitProblem<'a> {
                     let mut s = 0.0;
                     for i in range {
                         if let Some((r, _)) =
-                            residual_of(self.residual, target, set.value(&posed, self.field, i))
+                            residual_of(self.residual, target, set.value(&posed, i))
                         {
                             s += set.weight(i) * loss(self.robust_scale, r).0;
                         }
@@ -486,7 +478,7 @@ impl<'a> FitProblem<'a> {
                     let mut d = Vec::new();
                     let mut k = Vec::new();
                     for i in range {
-                        let lin = set.linearize(&posed, self.field, i, &mut scratch);
+                        let lin = set.linearize(&posed, i, &mut scratch);
                         let Some((r, dr)) = residual_of(self.residual, target, lin.value) else {
                             continue;
                         };
@@ -589,7 +581,7 @@ impl<'a> FitProblem<'a> {
                 let c = weights[f][j];
                 let mut scratch = Scratch::default();
                 for i in 0..set.len() {
-                    let lin = set.linearize(&posed, self.field, i, &mut scratch);
+                    let lin = set.linearize(&posed, i, &mut scratch);
                     if lin.columns.is_empty() {
                         continue;
                     }
@@ -691,7 +683,6 @@ pub fn fit(
             frames,
             stage.residual,
             stage.robust_scale,
-            stage.field,
             options.parallel,
         )
         .with_stride(stage.subsample)

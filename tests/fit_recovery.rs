@@ -41,14 +41,7 @@ fn pose_trial(seed: u64, max_deg: f64, max_shift: f64) -> Outcome {
     let free = seq.in_every_frame(&(0..layout.pose_len()).collect::<Vec<_>>());
     let result = fit(&model, &frames, &init, &free, &FitOptions::default());
     assert!(result.failure.is_none(), "{:?}", result.failure);
-    let mut problem = FitProblem::new(
-        &model,
-        &frames,
-        Residual::Field,
-        None,
-        softcap::observation::FieldMode::Max,
-        true,
-    );
+    let mut problem = FitProblem::new(&model, &frames, Residual::Field, None, true);
     problem.set_weights(result.weights.clone());
     let cost_ratio = problem.objective(&result.params) / problem.objective(&truth_params);
     let std = problem.marginal_std(&result.params, &free);
@@ -142,14 +135,7 @@ fn shape_is_recovered_by_a_multi_pose_fit() {
         &free,
         &FitOptions::default(),
     );
-    let mut problem = FitProblem::new(
-        &model,
-        &frames,
-        Residual::Field,
-        None,
-        softcap::observation::FieldMode::Max,
-        true,
-    );
+    let mut problem = FitProblem::new(&model, &frames, Residual::Field, None, true);
     problem.set_weights(result.weights.clone());
     let std = problem.marginal_std(&result.params, &free);
     let mut determined = 0;

@@ -24,15 +24,6 @@ pub enum Target {
     AtMostLevel,
 }
 
-/// Which field an observation measures.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, serde::Serialize)]
-pub enum FieldMode {
-    /// `F = max_s F_s`, the skin (paper Eq. 5).
-    Max,
-    /// `Σ_s F_s`, blended across segments (see [`PosedModel::summed_sparse_row`]).
-    Sum,
-}
-
 /// Reusable buffers of [`ObservationSet::linearize`].
 #[derive(Debug, Default)]
 pub struct Scratch {
@@ -70,12 +61,11 @@ pub trait ObservationSet: Sync {
         1.0
     }
     /// The field at observation `i` (0 where the observation misses every segment).
-    fn value(&self, posed: &PosedModel, mode: FieldMode, i: usize) -> f64;
+    fn value(&self, posed: &PosedModel, i: usize) -> f64;
     /// The field and its sparse derivative at observation `i`, in `scratch`.
     fn linearize<'s>(
         &self,
         posed: &PosedModel,
-        mode: FieldMode,
         i: usize,
         scratch: &'s mut Scratch,
     ) -> Linearized<'s>;
@@ -176,34 +166,21 @@ impl ObservationSet for PointCloud {
     fn weight(&self, i: usize) -> f64 {
         self.weights.as_ref().map_or(1.0, |w| w[i])
     }
-    fn value(&self, posed: &PosedModel, mode: FieldMode, i: usize) -> f64 {
-        match mode {
-            FieldMode::Max => posed.field(&self.points[i]).value,
-            FieldMode::Sum => posed.summed_field(&self.points[i]),
-        }
+    fn value(&self, posed: &PosedModel, i: usize) -> f64 {
+        posed.field(&self.points[i]).value
     }
     fn linearize<'s>(
         &self,
         posed: &PosedModel,
-        mode: FieldMode,
         i: usize,
         scratch: &'s mut Scratch,
     ) -> Linearized<'s> {
-        let value = match mode {
-            FieldMode::Max => {
-                let sample = posed.sparse_jacobian_row(&self.points[i], &mut scratch.derivatives);
-                scratch.columns.clear();
-                if let Some(s) = sample.segment {
-                    scratch.columns.extend_from_slice(posed.segment_columns(s));
-                }
-                sample.value
-            }
-            FieldMode::Sum => posed.summed_sparse_row(
-                &self.points[i],
-                &mut scratch.columns,
-                &mut scratch.derivatives,
-            ),
-        };
+        let sample = posed.sparse_jacobian_row(&self.points[i], &mut scratch.derivatives);
+        scratch.columns.clear();
+        if let Some(s) = sample.segment {
+            scratch.columns.extend_from_slice(posed.segment_columns(s));
+        }
+        let value = sample.value;
         Linearized {
             value,
             columns: &scratch.columns,

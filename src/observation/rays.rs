@@ -16,7 +16,7 @@
 
 use nalgebra::{Point3, Unit, Vector3};
 
-use super::{FieldMode, Linearized, ObservationError, ObservationSet, Scratch, Target};
+use super::{Linearized, ObservationError, ObservationSet, Scratch, Target};
 use crate::field::PosedModel;
 
 /// Peak candidates evaluated per segment: the closest approaches to this many metaballs.
@@ -239,13 +239,12 @@ impl ObservationSet for RaySet {
     fn target(&self) -> Target {
         self.target
     }
-    fn value(&self, posed: &PosedModel, _mode: FieldMode, i: usize) -> f64 {
+    fn value(&self, posed: &PosedModel, i: usize) -> f64 {
         self.rays[i].peak(posed).value
     }
     fn linearize<'s>(
         &self,
         posed: &PosedModel,
-        _mode: FieldMode,
         i: usize,
         scratch: &'s mut Scratch,
     ) -> Linearized<'s> {
@@ -347,7 +346,7 @@ mod tests {
             let mut numeric = Vec::new();
             let mut scratch = Scratch::default();
             for i in 0..set.len() {
-                let lin = set.linearize(&posed, FieldMode::Max, i, &mut scratch);
+                let lin = set.linearize(&posed, i, &mut scratch);
                 let mut row = vec![0.0; n];
                 for (c, d) in lin.columns.iter().zip(lin.derivatives) {
                     row[*c] += d;
