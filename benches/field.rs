@@ -80,7 +80,19 @@ fn pose_model(bencher: Bencher) {
 /// to 1 cm away), with the default tracking stages; `threads` = rayon pool size.
 #[divan::bench(args = [1, 2])]
 fn track_one_frame(bencher: Bencher, threads: usize) {
+    track_frame(bencher, threads, false);
+}
+
+/// [`track_one_frame`] on 2 threads with the silhouette rays of four views added
+/// ([`silhouette_ray_sets`]): the difference is what silhouettes cost a frame.
+#[divan::bench]
+fn track_one_frame_with_silhouettes(bencher: Bencher) {
+    track_frame(bencher, 2, true);
+}
+
+fn track_frame(bencher: Bencher, threads: usize, silhouettes: bool) {
     use softcap::fit::{Frame, SequenceLayout, fit};
+    use softcap::observation::ObservationSet;
     use softcap::observation::PointCloud;
     use softcap::synthetic::{noisy_cloud, perturb_pose};
     use softcap::track::TrackOptions;
@@ -99,11 +111,16 @@ fn track_one_frame(bencher: Bencher, threads: usize) {
         .num_threads(threads)
         .build()
         .unwrap();
-    let frames = [Frame {
-        observations: vec![&cloud],
-    }];
+    let rays = if silhouettes {
+        silhouette_ray_sets(&model, &pose)
+    } else {
+        Vec::new()
+    };
+    let mut observations: Vec<&dyn ObservationSet> = vec![&cloud];
+    observations.extend(rays.iter().map(|r| r as &dyn ObservationSet));
+    let frames = [Frame { observations }];
     let iterations = fit(&model, &frames, &init, &free, &options).iterations();
-    eprintln!("track_one_frame: {iterations} solver iterations");
+    eprintln!("track_one_frame (silhouettes: {silhouettes}): {iterations} solver iterations");
     bencher.bench_local(|| {
         pool.install(|| divan::black_box(fit(&model, &frames, &init, &free, &options).params[0]))
     });
@@ -128,23 +145,18 @@ fn normal_equations_4000(bencher: Bencher) {
     bencher.bench_local(|| divan::black_box(problem.normal_equations(&params, &free).cost));
 }
 
-/// One assembly of the pose-only normal equations from the silhouette rays of four
-/// views (the outer contours of the model's own masks, one ray per 4 × 4 pixels, about
-/// 900 rays): compare with `normal_equations_4000` for what silhouettes add to a frame.
-#[divan::bench]
-fn normal_equations_silhouette_rays(bencher: Bencher) {
-    use nalgebra::{Matrix3, Point3, Rotation3, Vector3};
+/// Silhouette rays of four views around the model at `pose` (the outer contours of its
+/// own masks, one ray per 4 × 4 pixels, about 1,500 rays).
+fn silhouette_ray_sets(model: &Model, pose: &Pose) -> Vec<softcap::observation::RaySet> {
+    use nalgebra::{Matrix3, Rotation3, Vector3};
     use softcap::camera::Camera;
     use softcap::contour::{ContourOptions, outer_contour, rays_through};
-    use softcap::fit::{FitProblem, Frame, Residual, SequenceLayout};
     use softcap::mesh::{self, MeshOptions};
-    use softcap::observation::{ObservationSet, RaySet};
-    use softcap::solver::Problem;
-    let (model, pose, _) = setup();
-    let posed = PosedModel::new(&model, &pose, &model.neutral_shape());
+    use softcap::observation::RaySet;
+    let posed = PosedModel::new(model, pose, &model.neutral_shape());
     let skin = mesh::extract(&posed, &MeshOptions { voxel: 0.008 });
     let target = Point3::new(0.0, 0.95, 0.0);
-    let sets: Vec<RaySet> = [0.0f64, 90.0, 180.0, 270.0]
+    [0.0f64, 90.0, 180.0, 270.0]
         .iter()
         .map(|a| {
             let a = a.to_radians();
@@ -165,7 +177,19 @@ fn normal_equations_silhouette_rays(bencher: Bencher) {
             )
             .unwrap()
         })
-        .collect();
+        .collect()
+}
+
+/// One assembly of the pose-only normal equations from the silhouette rays of four
+/// views ([`silhouette_ray_sets`]): compare with `normal_equations_4000` for what
+/// silhouettes add to a solver iteration.
+#[divan::bench]
+fn normal_equations_silhouette_rays(bencher: Bencher) {
+    use softcap::fit::{FitProblem, Frame, Residual, SequenceLayout};
+    use softcap::observation::ObservationSet;
+    use softcap::solver::Problem;
+    let (model, pose, _) = setup();
+    let sets = silhouette_ray_sets(&model, &pose);
     let rays: usize = sets.iter().map(|s| s.len()).sum();
     eprintln!("normal_equations_silhouette_rays: {rays} rays");
     let frames = [Frame {
