@@ -1,4 +1,5 @@
-//! Silhouette contours from foreground masks (paper §5.2, DESIGN.md §4).
+//! Silhouette contours from foreground masks (paper §5.2, DESIGN.md §4); contours from
+//! images, by an active contour, are in [`snake`].
 //!
 //! A mask pixel is foreground when its value is at least half the maximum (masks are
 //! 0/255). The *outer* contour is the set of foreground pixels 4-adjacent to background
@@ -14,6 +15,8 @@
 
 use image::GrayImage;
 use nalgebra::Point2;
+
+pub mod snake;
 
 use crate::camera::Camera;
 use crate::observation::Ray;

@@ -361,28 +361,6 @@ impl<'m> PosedModel<'m> {
         }
     }
 
-    /// `F_s` and its first two derivatives with respect to `t` along the line
-    /// `origin + t dir` (world frame), at `t`; zeros outside segment `s`'s bound.
-    pub fn segment_field_along(
-        &self,
-        s: usize,
-        origin: &Point3<f64>,
-        dir: &Vector3<f64>,
-        t: f64,
-    ) -> (f64, f64, f64) {
-        let x = origin.coords + dir * t;
-        let Some(y) = self.to_segment(s, &x) else {
-            return (0.0, 0.0, 0.0);
-        };
-        let seg = &self.segments[s];
-        let z = y.component_mul(&seg.inv_scale);
-        let w = seg.rotation.tr_mul(dir).component_mul(&seg.inv_scale);
-        self.model.primitives()[self.model.segments()[s].primitives.clone()]
-            .iter()
-            .map(|m| m.field_along(&z, &w))
-            .fold((0.0, 0.0, 0.0), |a, b| (a.0 + b.0, a.1 + b.1, a.2 + b.2))
-    }
-
     /// Writes `∂F_{s*}(x)/∂Θ` for every parameter of the layout into `row` (length
     /// [`crate::pose::ParamLayout::len`]) and returns `F(x)` with `s*`. A point outside every
     /// bound gets a zero row.
@@ -497,35 +475,6 @@ impl<'m> PosedModel<'m> {
     pub fn segment_sphere(&self, s: usize) -> Option<(Point3<f64>, f64)> {
         let seg = &self.segments[s];
         (!seg.empty).then(|| (Point3::from(seg.centre), seg.radius2.sqrt()))
-    }
-
-    /// Where the half-line `origin + t dir`, `t ≥ 0`, runs inside segment `s`'s bound:
-    /// `(t_in, t_out)`, or `None` when it misses it (slab test in the segment frame).
-    pub fn segment_line_span(
-        &self,
-        s: usize,
-        origin: &Point3<f64>,
-        dir: &Vector3<f64>,
-    ) -> Option<(f64, f64)> {
-        let seg = &self.segments[s];
-        if seg.empty {
-            return None;
-        }
-        let y0 = seg.rotation.tr_mul(&(origin.coords - seg.origin));
-        let w = seg.rotation.tr_mul(dir);
-        let (mut t_in, mut t_out) = (0.0f64, f64::INFINITY);
-        for k in 0..3 {
-            if w[k].abs() < 1e-15 {
-                if y0[k] < seg.y_min[k] || y0[k] > seg.y_max[k] {
-                    return None;
-                }
-                continue;
-            }
-            let (a, b) = ((seg.y_min[k] - y0[k]) / w[k], (seg.y_max[k] - y0[k]) / w[k]);
-            t_in = t_in.max(a.min(b));
-            t_out = t_out.min(a.max(b));
-        }
-        (t_in < t_out).then_some((t_in, t_out))
     }
 
     /// The smallest metaball semi-axis of segment `s` after shape scaling (m): the scale
@@ -711,27 +660,6 @@ mod tests {
             );
             let check = compare_jacobians(g.as_slice(), &fd, 3);
             assert!(check.max_relative_error < 1e-6, "{check:?}");
-        }
-    }
-
-    #[test]
-    fn derivatives_along_a_line_match_finite_differences() {
-        let model = Model::human();
-        let mut rng = StdRng::seed_from_u64(5);
-        let pose = random_pose(&model, &mut rng, 0.8, 0.1);
-        let posed = PosedModel::new(&model, &pose, &model.neutral_shape());
-        for (p, s) in sample_surface(&posed, 50, &mut rng) {
-            let dir = random_direction(&mut rng);
-            let origin = p - dir * 2.0;
-            let (f, d1, d2) = posed.segment_field_along(s, &origin, &dir, 2.0);
-            assert!((f - posed.segment_field(s, &p)).abs() < 1e-12);
-            let h = 1e-5;
-            let at = |t: f64| posed.segment_field_along(s, &origin, &dir, t);
-            let fd1 = (at(2.0 + h).0 - at(2.0 - h).0) / (2.0 * h);
-            let fd2 = (at(2.0 + h).1 - at(2.0 - h).1) / (2.0 * h);
-            let scale = d1.abs().max(d2.abs()).max(1.0);
-            assert!((d1 - fd1).abs() < 1e-6 * scale, "slope {d1} vs {fd1}");
-            assert!((d2 - fd2).abs() < 1e-5 * scale, "curvature {d2} vs {fd2}");
         }
     }
 

@@ -4,15 +4,16 @@
 //! Each stage is a function of explicit inputs; the CLI and the evaluation examples call
 //! these, so that what is measured is what users run.
 
-use nalgebra::{Point3, Vector3};
+use nalgebra::{Point2, Point3, Vector3};
 
 use crate::camera::Camera;
 use crate::capture::Capture;
+use crate::contour::snake::{self, EdgeMap, SnakeOptions, outline_snaxels};
 use crate::contour::{ContourOptions, outer_contour, rays_through};
 use crate::field::PosedModel;
 use crate::fit::{FitOptions, Frame, SequenceLayout, fit};
 use crate::model::Model;
-use crate::observation::{ObservationSet, PointCloud, RaySet};
+use crate::observation::{ObservationSet, PointCloud, Ray, RaySet};
 use crate::pose::{Pose, Shape};
 use crate::stereo::{CloudOptions, StereoRig};
 use crate::track::{TrackOptions, TrackedFrame, track};
@@ -86,35 +87,8 @@ pub fn fit_observed_sequence(
     start: impl Fn(usize) -> Pose,
 ) -> SequenceFit {
     let layout = model.layout();
-    let pose_free: Vec<usize> = (0..layout.pose_len()).collect();
-    let n = observations.len();
-    let key_count = key_count.clamp(1, n.max(1));
-    let keys: Vec<usize> = (0..key_count)
-        .map(|k| {
-            if key_count == 1 {
-                0
-            } else {
-                k * (n - 1) / (key_count - 1)
-            }
-        })
-        .collect();
-    let one = SequenceLayout::new(model, 1);
-    let key_params: Vec<Vec<f64>> = keys
-        .iter()
-        .map(|&k| {
-            let frames = [Frame {
-                observations: observations[k].clone(),
-            }];
-            let r = fit(
-                model,
-                &frames,
-                &one.assemble(&[start(k).to_params(&model.neutral_shape())]),
-                &one.in_every_frame(&pose_free),
-                &FitOptions::default(),
-            );
-            one.frame_params(&r.params, 0)
-        })
-        .collect();
+    let keys = key_frames(observations.len(), key_count);
+    let key_params = key_poses(model, observations, &keys, start);
     let seq = SequenceLayout::new(model, keys.len());
     let frames: Vec<Frame> = keys
         .iter()
@@ -144,6 +118,161 @@ pub fn fit_observed_sequence(
         keys,
         frames: tracked,
     }
+}
+
+/// `count` key frames spread evenly over `n` frames (the first and last included).
+fn key_frames(n: usize, count: usize) -> Vec<usize> {
+    let count = count.clamp(1, n.max(1));
+    (0..count)
+        .map(|k| {
+            if count == 1 {
+                0
+            } else {
+                k * (n - 1) / (count - 1)
+            }
+        })
+        .collect()
+}
+
+/// Pose-only fits (neutral shape) of the key frames from `start(k)`: the parameters of
+/// each, in the model's layout.
+fn key_poses(
+    model: &Model,
+    observations: &[Vec<&dyn ObservationSet>],
+    keys: &[usize],
+    start: impl Fn(usize) -> Pose,
+) -> Vec<Vec<f64>> {
+    let one = SequenceLayout::new(model, 1);
+    let pose_free: Vec<usize> = (0..model.layout().pose_len()).collect();
+    keys.iter()
+        .map(|&k| {
+            let frames = [Frame {
+                observations: observations[k].clone(),
+            }];
+            let r = fit(
+                model,
+                &frames,
+                &one.assemble(&[start(k).to_params(&model.neutral_shape())]),
+                &one.in_every_frame(&pose_free),
+                &FitOptions::default(),
+            );
+            one.frame_params(&r.params, 0)
+        })
+        .collect()
+}
+
+/// Stiffness of the prior (relative to the data's, see [`FitOptions::prior_stiffness`])
+/// in the key-frame fits of [`fit_sequence_with_image_contours`].
+const SHAPE_PRIOR: f64 = 1e-3;
+
+/// One camera of a frame: name, calibration and image.
+pub type View = (String, Camera, image::RgbImage);
+
+/// [`fit_observed_sequence`] for captures without masks, with contours from the images
+/// (paper §5.2): the key frames are posed from the stereo clouds, then `rounds` times
+/// their contours are found in the images around the current model
+/// ([`image_contours`]) and shape and key poses are fitted together to the clouds and
+/// those contours; every frame is tracked on its cloud with that shape and finally
+/// refined on its own image contours ([`refine_with_image_contours`], `rounds` rounds).
+/// `views(k)` loads frame `k`'s cameras.
+pub fn fit_sequence_with_image_contours(
+    model: &Model,
+    clouds: &[PointCloud],
+    views: impl Fn(usize) -> Result<Vec<View>, PipelineError>,
+    key_count: usize,
+    start: impl Fn(usize) -> Pose,
+    options: &ImageContourOptions,
+    rounds: usize,
+) -> Result<(SequenceFit, Vec<Vec<ViewContour>>), PipelineError> {
+    let layout = model.layout();
+    let stereo: Vec<Vec<&dyn ObservationSet>> = clouds
+        .iter()
+        .map(|c| vec![c as &dyn ObservationSet])
+        .collect();
+    let keys = key_frames(clouds.len(), key_count);
+    let mut key_params = key_poses(model, &stereo, &keys, start);
+    let key_views: Vec<Vec<View>> = keys.iter().map(|&k| views(k)).collect::<Result<_, _>>()?;
+    let seq = SequenceLayout::new(model, keys.len());
+    let all: Vec<usize> = (0..seq.len()).collect();
+    for _ in 0..rounds {
+        let mut sets: Vec<Vec<RaySet>> = Vec::new();
+        for ((&k, params), frame_views) in keys.iter().zip(&key_params).zip(&key_views) {
+            let posed = PosedModel::from_params(model, params);
+            let cameras: Vec<(&Camera, &image::RgbImage)> =
+                frame_views.iter().map(|v| (&v.1, &v.2)).collect();
+            let contours = image_contours(&posed, &cameras, clouds[k].points(), options);
+            let mut frame_sets = Vec::new();
+            for (v, c) in frame_views.iter().zip(&contours) {
+                if !c.pixels.is_empty() {
+                    frame_sets.push(RaySet::contour(rays_through(&v.1, &c.pixels), &v.0)?);
+                }
+            }
+            sets.push(frame_sets);
+        }
+        let frames: Vec<Frame> = keys
+            .iter()
+            .zip(&sets)
+            .map(|(&k, frame_sets)| {
+                let mut observations: Vec<&dyn ObservationSet> = vec![&clouds[k]];
+                observations.extend(frame_sets.iter().map(|s| s as &dyn ObservationSet));
+                Frame { observations }
+            })
+            .collect();
+        // A weak prior holds what the one-sided stereo and the partial contours leave
+        // free (the far side, limbs with no edge found) near the previous round.
+        let joint = fit(
+            model,
+            &frames,
+            &seq.assemble(&key_params),
+            &all,
+            &FitOptions {
+                prior_stiffness: SHAPE_PRIOR,
+                ..FitOptions::default()
+            },
+        );
+        key_params = (0..keys.len())
+            .map(|f| seq.frame_params(&joint.params, f))
+            .collect();
+    }
+    let (first, shape) = Pose::from_params(layout, &key_params[0]);
+    let mut tracked = track(
+        model,
+        &shape,
+        &stereo,
+        &first,
+        &TrackOptions::default(),
+        |_, _| {},
+    );
+    let mut contours = Vec::new();
+    for (k, frame) in tracked.iter_mut().enumerate() {
+        let frame_views = views(k)?;
+        let named: Vec<(&str, &Camera, &image::RgbImage)> = frame_views
+            .iter()
+            .map(|v| (v.0.as_str(), &v.1, &v.2))
+            .collect();
+        let (pose, fit, c) = refine_with_image_contours(
+            model,
+            &shape,
+            &frame.pose,
+            &clouds[k],
+            &named,
+            options,
+            rounds,
+        )?;
+        frame.pose = pose;
+        if let Some(fit) = fit {
+            frame.fit = fit;
+        }
+        contours.push(c);
+    }
+    Ok((
+        SequenceFit {
+            shape,
+            keys,
+            frames: tracked,
+        },
+        contours,
+    ))
 }
 
 /// The observations of one capture frame: the stereo cloud of the rig (pairs sharing
@@ -277,4 +406,182 @@ pub fn skin_distances(posed: &PosedModel, points: &[Point3<f64>]) -> (Vec<f64>, 
         .collect();
     let lost = points.len() - d.len();
     (d, lost)
+}
+
+/// Tunables of [`image_contours`].
+#[derive(Debug, Clone)]
+pub struct ImageContourOptions {
+    pub snake: SnakeOptions,
+    /// An edge is rejected when stereo depth beside it differs from the body's predicted
+    /// depth by more than this, metres. Default 0.15.
+    pub depth_tolerance: f64,
+    /// How far inside an edge a stereo point at the body's depth must be found, pixels
+    /// (outside, the body must not go on within 4). Default 8: stereo matches stop a few
+    /// pixels inside the silhouette, where the correlation window still fits.
+    pub depth_reach: u32,
+}
+
+impl Default for ImageContourOptions {
+    fn default() -> Self {
+        ImageContourOptions {
+            snake: SnakeOptions::default(),
+            depth_tolerance: 0.15,
+            depth_reach: 8,
+        }
+    }
+}
+
+/// One view's contour from its image (see [`image_contours`]).
+#[derive(Debug, Clone)]
+pub struct ViewContour {
+    /// Snaxels on the predicted outline.
+    pub predicted: usize,
+    /// The refined contour pixels.
+    pub pixels: Vec<Point2<f64>>,
+    /// Snaxels dropped because the depth test rejected every edge on their line, or
+    /// because the edge they found was too weak.
+    pub rejected_by_depth: usize,
+    pub without_edge: usize,
+}
+
+/// The body's silhouette contours in images without masks (paper §5.2): the outline of
+/// `predicted` (the model at a predicted pose) in each view `(camera, image)` is moved
+/// onto the image's edges by [`snake::refine`]. An edge is rejected when a stereo point
+/// (of `stereo`, world frame) just inside it lies farther than `depth_tolerance` from
+/// the depth the model predicts there, or when one just outside it lies at the body's
+/// depth (then the body goes on beyond the edge).
+pub fn image_contours(
+    predicted: &PosedModel,
+    views: &[(&Camera, &image::RgbImage)],
+    stereo: &[Point3<f64>],
+    options: &ImageContourOptions,
+) -> Vec<ViewContour> {
+    let sizes: Vec<(&Camera, u32, u32)> = views
+        .iter()
+        .map(|(c, i)| (*c, i.width(), i.height()))
+        .collect();
+    let silhouettes = model_silhouettes(predicted, &sizes);
+    views
+        .iter()
+        .zip(&silhouettes)
+        .map(|((camera, image), silhouette)| {
+            let (w, h) = (image.width() as i64, image.height() as i64);
+            // Nearest stereo depth per pixel (camera z, metres), splatted over 3 × 3.
+            let mut depth = vec![f64::INFINITY; (w * h) as usize];
+            for p in stereo {
+                let z = camera.camera_from_world(p).z;
+                let Some(px) = camera.project(p) else {
+                    continue;
+                };
+                let (x, y) = (px.x.round() as i64, px.y.round() as i64);
+                for (dx, dy) in (-1..=1).flat_map(|dx| (-1..=1).map(move |dy| (dx, dy))) {
+                    let (xx, yy) = (x + dx, y + dy);
+                    if xx >= 0 && yy >= 0 && xx < w && yy < h {
+                        let d = &mut depth[(yy * w + xx) as usize];
+                        *d = d.min(z);
+                    }
+                }
+            }
+            let depth_at = |q: &Point2<f64>| {
+                let (x, y) = (q.x.round() as i64, q.y.round() as i64);
+                (x >= 0 && y >= 0 && x < w && y < h)
+                    .then(|| depth[(y * w + x) as usize])
+                    .filter(|d| d.is_finite())
+            };
+            let edges = EdgeMap::new(image, options.snake.blur);
+            let mut contour = ViewContour {
+                predicted: 0,
+                pixels: Vec::new(),
+                rejected_by_depth: 0,
+                without_edge: 0,
+            };
+            for chain in outline_snaxels(silhouette, options.snake.spacing) {
+                // The model's depth at each snaxel: where its line of sight grazes the
+                // predicted skin.
+                let expected: Vec<Option<f64>> = chain
+                    .iter()
+                    .map(|sx| {
+                        let (origin, direction) = camera.ray(&sx.position);
+                        let peak = Ray { origin, direction }.peak(predicted);
+                        peak.segment.map(|_| {
+                            camera
+                                .camera_from_world(&(origin + direction.as_ref() * peak.t))
+                                .z
+                        })
+                    })
+                    .collect();
+                let reach = options.depth_reach as i64;
+                let accept = |i: usize, q: &Point2<f64>| {
+                    let Some(z) = expected[i] else {
+                        return true;
+                    };
+                    let n = chain[i].normal;
+                    let body = |d: f64| (d - z).abs() <= options.depth_tolerance;
+                    if (2..=reach.min(4)).any(|k| depth_at(&(q + n * k as f64)).is_some_and(body)) {
+                        return false;
+                    }
+                    (1..=reach)
+                        .find_map(|k| depth_at(&(q - n * k as f64)))
+                        .is_some_and(body)
+                };
+                let refined = snake::refine(&chain, &edges, accept, &options.snake);
+                contour.predicted += chain.len();
+                contour.rejected_by_depth += refined.rejected_by_depth;
+                contour.without_edge += refined.without_edge;
+                contour.pixels.extend(refined.pixels);
+            }
+            contour
+        })
+        .collect()
+}
+
+/// The paper's final refinement step for one frame without masks: `rounds` times, the
+/// contours are taken from the images around the model at the current pose
+/// ([`image_contours`]) and the pose is fitted again to the stereo cloud and those
+/// contours' rays, starting from the current pose. Returns the pose, the last fit, and
+/// the last contours (one per view).
+pub fn refine_with_image_contours(
+    model: &Model,
+    shape: &Shape,
+    start: &Pose,
+    cloud: &PointCloud,
+    views: &[(&str, &Camera, &image::RgbImage)],
+    options: &ImageContourOptions,
+    rounds: usize,
+) -> Result<(Pose, Option<crate::fit::FitResult>, Vec<ViewContour>), PipelineError> {
+    let layout = model.layout();
+    let one = SequenceLayout::new(model, 1);
+    let free = one.in_every_frame(&(0..layout.pose_len()).collect::<Vec<_>>());
+    let fit_options = FitOptions {
+        stages: vec![crate::fit::Stage::field(15)],
+        prior_stiffness: 1e-3,
+        ..FitOptions::default()
+    };
+    let cameras: Vec<(&Camera, &image::RgbImage)> = views.iter().map(|v| (v.1, v.2)).collect();
+    let mut pose = start.clone();
+    let mut last = None;
+    let mut contours = Vec::new();
+    for _ in 0..rounds {
+        let posed = PosedModel::new(model, &pose, shape);
+        contours = image_contours(&posed, &cameras, cloud.points(), options);
+        let mut sets = Vec::new();
+        for ((name, camera, _), c) in views.iter().zip(&contours) {
+            if !c.pixels.is_empty() {
+                sets.push(RaySet::contour(rays_through(camera, &c.pixels), name)?);
+            }
+        }
+        let mut observations: Vec<&dyn ObservationSet> = vec![cloud];
+        observations.extend(sets.iter().map(|s| s as &dyn ObservationSet));
+        let frames = [Frame { observations }];
+        let r = fit(
+            model,
+            &frames,
+            &one.assemble(&[pose.to_params(shape)]),
+            &free,
+            &fit_options,
+        );
+        pose = Pose::from_params(layout, &one.frame_params(&r.params, 0)).0;
+        last = Some(r);
+    }
+    Ok((pose, last, contours))
 }

@@ -77,25 +77,6 @@ impl Metaball {
         (f, self.a.tr_mul(&u) * (-4.0 * f))
     }
 
-    /// The field and its first two derivatives along the line `z + τ w` at `τ = 0`:
-    /// with `a = A w`, `f' = −4 f uᵀa` and `f'' = f (16 (uᵀa)² − 4 aᵀa)`.
-    #[inline(always)]
-    pub fn field_along(&self, z: &Vector3<f64>, w: &Vector3<f64>) -> (f64, f64, f64) {
-        let u = self.normalised(z);
-        let d = u.norm_squared();
-        if d > CUTOFF_D {
-            return (0.0, 0.0, 0.0);
-        }
-        let f = (-2.0 * d).exp();
-        let a = self.a * w;
-        let ua = u.dot(&a);
-        (
-            f,
-            -4.0 * f * ua,
-            f * (16.0 * ua * ua - 4.0 * a.norm_squared()),
-        )
-    }
-
     /// Half-extents of the axis-aligned box (in `z` space, around `centre`) that holds the
     /// cutoff ellipsoid `d ≤ CUTOFF_D`.
     pub fn cutoff_half_extents(&self) -> Vector3<f64> {

@@ -251,6 +251,26 @@ pub fn overlay_outlines(
     out
 }
 
+/// `image` with `pixels` (e.g. a contour found in it) drawn as 3 × 3 dots of `colour`.
+pub fn overlay_points(
+    image: &RgbImage,
+    pixels: &[nalgebra::Point2<f64>],
+    colour: [u8; 3],
+) -> RgbImage {
+    let mut out = image.clone();
+    let (w, h) = (out.width() as i64, out.height() as i64);
+    for p in pixels {
+        let (x, y) = (p.x.round() as i64, p.y.round() as i64);
+        for (dx, dy) in (-1..=1).flat_map(|dx| (-1..=1).map(move |dy| (dx, dy))) {
+            let (xx, yy) = (x + dx, y + dy);
+            if xx >= 0 && yy >= 0 && xx < w && yy < h {
+                out.put_pixel(xx as u32, yy as u32, Rgb(colour));
+            }
+        }
+    }
+    out
+}
+
 fn edge(a: &Vector3<f64>, b: &Vector3<f64>, p: &Vector3<f64>) -> f64 {
     (b.x - a.x) * (p.y - a.y) - (b.y - a.y) * (p.x - a.x)
 }

@@ -200,3 +200,81 @@ fn silhouettes_correct_the_shape_stereo_alone_gets_wrong() {
     assert!(both.surface_error_mm < stereo.surface_error_mm);
     assert!(both.mean_iou > stereo.mean_iou && both.mean_iou > 0.9);
 }
+
+/// Contours from images (paper §5.2): each view's image is the true silhouette, bright
+/// and noisy on a dark noisy background; the model is predicted 4° per joint and 2 cm
+/// off. The snake must move the predicted outline onto the true one.
+#[test]
+fn image_contours_find_the_true_outline() {
+    use rand::Rng;
+    use softcap::pipeline::{ImageContourOptions, image_contours};
+    use softcap::synthetic::perturb_pose;
+    let scene = scene();
+    let model = &scene.model;
+    let mut rng = StdRng::seed_from_u64(8);
+    let images: Vec<image::RgbImage> = scene
+        .masks
+        .iter()
+        .map(|m| {
+            image::RgbImage::from_fn(W, H, |x, y| {
+                let base = if m.get_pixel(x, y)[0] > 0 {
+                    170.0
+                } else {
+                    70.0
+                };
+                image::Rgb([(base + rng.random_range(-20.0..20.0)) as u8; 3])
+            })
+        })
+        .collect();
+    let posed_truth = PosedModel::new(model, &scene.truth, &model.neutral_shape());
+    let stereo: Vec<Point3<f64>> = sample_surface(&posed_truth, 20000, &mut rng)
+        .into_iter()
+        .map(|p| p.0)
+        .collect();
+    let predicted = perturb_pose(model, &scene.truth, &mut rng, 4f64.to_radians(), 0.02);
+    let posed = PosedModel::new(model, &predicted, &model.neutral_shape());
+    let views: Vec<(&Camera, &image::RgbImage)> = scene.cameras.iter().zip(&images).collect();
+    let contours = image_contours(&posed, &views, &stereo, &ImageContourOptions::default());
+    let predicted_masks = softcap::pipeline::model_silhouettes(
+        &posed,
+        &views.iter().map(|v| (v.0, W, H)).collect::<Vec<_>>(),
+    );
+    let one_px = ContourOptions {
+        spacing: 1,
+        ..ContourOptions::default()
+    };
+    // Mean distance (px) of `pixels` to the true outline.
+    let distance = |pixels: &[nalgebra::Point2<f64>], mask: &GrayImage| {
+        let outline = outer_contour(mask, &one_px);
+        pixels
+            .iter()
+            .map(|p| {
+                outline
+                    .iter()
+                    .map(|q| (p - q).norm())
+                    .fold(f64::INFINITY, f64::min)
+            })
+            .sum::<f64>()
+            / pixels.len() as f64
+    };
+    for (view, (c, mask)) in contours.iter().zip(&scene.masks).enumerate() {
+        let before = distance(
+            &outer_contour(&predicted_masks[view], &ContourOptions::default()),
+            mask,
+        );
+        let after = distance(&c.pixels, mask);
+        eprintln!(
+            "view {view}: {} of {} snaxels kept, predicted outline {before:.2} px from the \
+             true one, refined {after:.2} px",
+            c.pixels.len(),
+            c.predicted
+        );
+        assert!(c.pixels.len() * 10 >= c.predicted * 6, "view {view}: {c:?}");
+        // The outline pixels are the body's outermost pixels; the edge lies half a pixel
+        // beyond them.
+        assert!(
+            after < 1.5 && after < 0.3 * before,
+            "view {view}: {after} vs {before}"
+        );
+    }
+}

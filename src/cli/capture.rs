@@ -4,16 +4,25 @@ use std::path::PathBuf;
 
 use anyhow::Context;
 use clap::Args as ClapArgs;
+use softcap::camera::Camera;
 use softcap::capture::Capture;
 use softcap::contour::{ContourOptions, iou};
 use softcap::field::PosedModel;
 use softcap::io::pose as pose_io;
 use softcap::pipeline::{
-    CaptureObservations, fit_observed_sequence, model_silhouettes, standing_behind_surface,
+    CaptureObservations, ImageContourOptions, PipelineError, View, fit_observed_sequence,
+    fit_sequence_with_image_contours, model_silhouettes, standing_behind_surface,
 };
 use softcap::stereo::CloudOptions;
 
 use super::fit::Up;
+
+#[derive(Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
+pub enum Contours {
+    Masks,
+    Images,
+    None,
+}
 
 #[derive(ClapArgs)]
 pub struct CaptureArgs {
@@ -31,11 +40,16 @@ pub struct CaptureArgs {
     /// Key frames for the shape fit.
     #[arg(long, default_value_t = 3)]
     keys: usize,
-    /// Ignore the masks (stereo points only).
-    #[arg(long)]
-    no_silhouettes: bool,
+    /// Where the silhouette contours come from: the capture's masks, the images (an
+    /// active contour around the fitted model, then a final refinement fit), or nowhere
+    /// (stereo points only). Default: masks when the capture has them, else images.
+    #[arg(long, value_enum)]
+    contours: Option<Contours>,
+    /// Contour-and-fit rounds of the final refinement with `--contours images`.
+    #[arg(long, default_value_t = 2)]
+    refinements: usize,
     /// Also write, per camera and frame, the image with the fitted model's outline (green)
-    /// and the mask's (red).
+    /// and the observed contour (red: the mask's, or the one found in the image).
     #[arg(long)]
     overlays: bool,
     /// Output folder: poses/<frame>.json, overlays/<cam>/<frame>.png.
@@ -67,7 +81,17 @@ pub fn run(args: CaptureArgs) -> anyhow::Result<()> {
         },
     )
     .with_context(|| args.capture.display().to_string())?;
-    let observations = seen.sets(!args.no_silhouettes);
+    let contours = args.contours.unwrap_or(if capture.has_masks() {
+        Contours::Masks
+    } else {
+        Contours::Images
+    });
+    anyhow::ensure!(
+        contours != Contours::Masks || capture.has_masks(),
+        "{}: --contours masks, but the capture has no masks/",
+        args.capture.display()
+    );
+    let observations = seen.sets(contours == Contours::Masks);
     let calib = capture.calibration();
     let eye = calib
         .names
@@ -75,9 +99,40 @@ pub fn run(args: CaptureArgs) -> anyhow::Result<()> {
         .and_then(|n| calib.camera(n))
         .map(|c| c.centre())
         .context("the calibration has no cameras")?;
-    let result = fit_observed_sequence(&model, &observations, args.keys, |k| {
-        standing_behind_surface(&model, &seen.clouds[k], &eye, 0.1)
-    });
+    let start = |k: usize| standing_behind_surface(&model, &seen.clouds[k], &eye, 0.1);
+    let options = ImageContourOptions::default();
+    let (result, found) = if contours == Contours::Images {
+        let views = |k: usize| -> Result<Vec<View>, PipelineError> {
+            let loaded = capture.load_frame(&names[k])?;
+            calib
+                .names
+                .iter()
+                .zip(loaded.images)
+                .map(|(name, image)| {
+                    let camera = calib
+                        .camera(name)
+                        .ok_or_else(|| PipelineError::NoCamera(name.clone()))?;
+                    Ok((name.clone(), camera.clone(), image))
+                })
+                .collect()
+        };
+        let (fit, found) = fit_sequence_with_image_contours(
+            &model,
+            &seen.clouds,
+            views,
+            args.keys,
+            start,
+            &options,
+            args.refinements,
+        )
+        .with_context(|| args.capture.display().to_string())?;
+        (fit, Some(found))
+    } else {
+        (
+            fit_observed_sequence(&model, &observations, args.keys, start),
+            None,
+        )
+    };
     println!(
         "shape: {}",
         model
@@ -91,17 +146,10 @@ pub fn run(args: CaptureArgs) -> anyhow::Result<()> {
             .join(", ")
     );
     let mut ious = vec![(0.0, 0usize); calib.names.len()];
-    for (f, frame) in names.iter().zip(&result.frames) {
-        pose_io::write_pose(
-            &args.output.join("poses").join(format!("{f}.json")),
-            &model,
-            &frame.pose,
-            &result.shape,
-        )?;
+    for (k, (f, frame)) in names.iter().zip(&result.frames).enumerate() {
         let loaded = capture.load_frame(f)?;
-        let posed = PosedModel::new(&model, &frame.pose, &result.shape);
-        // Cameras with an image, in calibration order, and the model seen by each.
-        let views: Vec<(usize, &str, &softcap::camera::Camera, &image::RgbImage)> = calib
+        // Cameras with an image, in calibration order.
+        let views: Vec<(usize, &str, &Camera, &image::RgbImage)> = calib
             .names
             .iter()
             .enumerate()
@@ -109,19 +157,59 @@ pub fn run(args: CaptureArgs) -> anyhow::Result<()> {
                 Some((k, name.as_str(), calib.camera(name)?, loaded.images.get(k)?))
             })
             .collect();
+        let pose = &frame.pose;
+        let fit = &frame.fit;
+        let found = found.as_ref().map(|c| &c[k]);
+        if let Some(c) = found {
+            println!(
+                "frame {f}: image contours {}",
+                c.iter()
+                    .zip(&views)
+                    .map(|(c, v)| format!(
+                        "{}: {} of {} snaxels on an edge ({} rejected by depth, {} weak)",
+                        v.1,
+                        c.pixels.len(),
+                        c.predicted,
+                        c.rejected_by_depth,
+                        c.without_edge
+                    ))
+                    .collect::<Vec<_>>()
+                    .join("; ")
+            );
+        }
+        pose_io::write_pose(
+            &args.output.join("poses").join(format!("{f}.json")),
+            &model,
+            pose,
+            &result.shape,
+        )?;
+        let posed = PosedModel::new(&model, pose, &result.shape);
         let sizes: Vec<_> = views
             .iter()
             .map(|v| (v.2, v.3.width(), v.3.height()))
             .collect();
         let silhouettes = model_silhouettes(&posed, &sizes);
-        for ((k, name, _, image), silhouette) in views.into_iter().zip(&silhouettes) {
+        for (view, ((k, name, _, image), silhouette)) in
+            views.into_iter().zip(&silhouettes).enumerate()
+        {
             let mask = loaded.masks.as_ref().and_then(|m| m.get(k));
             if let Some(mask) = mask {
                 ious[k].0 += iou(mask, silhouette);
                 ious[k].1 += 1;
             }
             if args.overlays {
-                let img = softcap::render::overlay_outlines(image, silhouette, mask);
+                let img = match found {
+                    Some(c) => softcap::render::overlay_points(
+                        &softcap::render::overlay_outlines(image, silhouette, None),
+                        &c[view].pixels,
+                        [230, 40, 40],
+                    ),
+                    None => softcap::render::overlay_outlines(
+                        image,
+                        silhouette,
+                        mask.filter(|_| contours == Contours::Masks),
+                    ),
+                };
                 let path = args
                     .output
                     .join("overlays")
@@ -137,11 +225,9 @@ pub fn run(args: CaptureArgs) -> anyhow::Result<()> {
         }
         println!(
             "frame {f}: {:.0} % of points within 2 cm of the skin, {} iterations{}",
-            frame.fit.inlier_fraction[0] * 100.0,
-            frame.fit.iterations(),
-            frame
-                .fit
-                .failure
+            fit.inlier_fraction[0] * 100.0,
+            fit.iterations(),
+            fit.failure
                 .as_ref()
                 .map(|w| format!(", FAILED: {w}"))
                 .unwrap_or_default()

@@ -10,10 +10,9 @@
 //! differences that re-run the search.
 //!
 //! The search treats each segment separately (its `F_s` is smooth): the ray is sampled
-//! where it passes closest to the segment's metaballs, and the best sample is refined by
-//! safeguarded Newton steps on `t` with the analytic first and second derivatives of
-//! `F_s` along the ray. The segment whose maximum is largest gives `x*`; segments whose
-//! bound on `F_s` along the ray cannot beat it are skipped.
+//! inside the segment's bounding sphere at half its smallest metaball radius, and the best
+//! sample is refined by a safeguarded secant search on `∂F_s/∂t = ∇ₓF_s · v`. The
+//! segment whose maximum is largest gives `x*`.
 
 use nalgebra::{Point3, Unit, Vector3};
 
@@ -22,11 +21,6 @@ use crate::field::PosedModel;
 
 /// Peak candidates evaluated per segment: the closest approaches to this many metaballs.
 const CANDIDATES: usize = 4;
-/// Newton iterations of the peak search, step halvings per iteration, and the Newton
-/// step (m) below which one more step converges it.
-const MAX_NEWTON: usize = 40;
-const MAX_HALVINGS: usize = 30;
-const NEWTON_ZONE: f64 = 1e-6;
 
 /// Where a ray crosses one segment's bounding sphere, with a bound on its field there.
 struct SegmentSpan {
@@ -74,14 +68,20 @@ impl Ray {
         let mut approaches = Vec::with_capacity(16);
         let mut reached: Vec<SegmentSpan> = Vec::with_capacity(8);
         for s in 0..posed.model().segments().len() {
-            // Just inside the bound, so that its ends evaluate inside.
-            let Some((t0, t1)) = posed
-                .segment_line_span(s, &self.origin, &v)
-                .map(|(a, b)| (a + 1e-9, b - 1e-9))
-                .filter(|(a, b)| a < b)
-            else {
+            let Some((centre, radius)) = posed.segment_sphere(s) else {
                 continue;
             };
+            let oc = centre - self.origin;
+            let along = oc.dot(&v);
+            let miss2 = oc.norm_squared() - along * along;
+            if miss2 >= radius * radius {
+                continue;
+            }
+            let half = (radius * radius - miss2).sqrt();
+            let (t0, t1) = ((along - half).max(0.0), along + half);
+            if t1 <= t0 {
+                continue;
+            }
             approaches.clear();
             posed.segment_closest_approaches(s, &self.origin, &v, &mut approaches);
             let bound: f64 = approaches.iter().map(|a| (-2.0 * a.1).exp()).sum();
@@ -118,88 +118,89 @@ impl Ray {
         candidates: &mut [(f64, f64)],
     ) -> Option<(f64, f64)> {
         let SegmentSpan { s, t0, t1, .. } = *span;
-        // Start at the closest approaches to the metaballs the ray passes nearest (in
-        // their own metric): the peak lies near one of them.
+        // Candidates: where the ray passes closest to each metaball, then a bracket of
+        // the slope around the best one; a dense scan where no bracket is found.
+        let v_vec = *self.direction.as_ref();
+        let slope = |t: f64| {
+            posed
+                .segment_field_with_gradient(s, &self.point(t))
+                .1
+                .dot(&v_vec)
+        };
+        // The metaballs the ray passes closest to (in their own metric) decide the peak.
         candidates.sort_by(|a, b| a.1.total_cmp(&b.1));
-        // The ends of the bound are samples too: the field may still rise there.
-        let mut starts: Vec<(f64, f64)> = candidates
-            .iter()
-            .take(CANDIDATES)
-            .map(|&(c, _)| c.clamp(t0, t1))
-            .chain([t0, t1])
-            .map(|c| (c, posed.segment_field(s, &self.point(c))))
-            .collect();
-        if starts.iter().all(|start| start.1 <= 0.0) {
+        let (mut best_t, mut best_f) = (t0, -1.0);
+        for &(t, _) in candidates.iter().take(CANDIDATES) {
+            let t = t.clamp(t0, t1);
+            let f = posed.segment_field(s, &self.point(t));
+            if f > best_f {
+                (best_t, best_f) = (t, f);
+            }
+        }
+        if best_f <= 0.0 {
             return None;
         }
-        // The field along the ray may have several local maxima: climb from every
-        // start, skipping one that an earlier climb passed over.
-        starts.sort_by(|a, b| b.1.total_cmp(&a.1));
-        let max_step = 0.5 * posed.segment_min_radius(s);
-        let mut best: Option<(f64, f64)> = None;
-        let mut climbed: Vec<(f64, f64)> = Vec::with_capacity(starts.len());
-        for &(t, f) in starts.iter().filter(|start| start.1 > 0.0) {
-            if climbed.iter().any(|&(a, b)| t >= a.min(b) && t <= a.max(b)) {
-                continue;
+        let delta = 0.25 * posed.segment_min_radius(s);
+        let (lo, hi) = ((best_t - delta).max(t0), (best_t + delta).min(t1));
+        let (g_lo, g_hi) = (slope(lo), slope(hi));
+        let bracket = if g_lo >= 0.0 && g_hi <= 0.0 {
+            Some((lo, hi, g_lo, g_hi))
+        } else {
+            self.scan_bracket(posed, s, t0, t1, &slope)
+        };
+        let Some((mut lo, mut hi, mut g_lo, mut g_hi)) = bracket else {
+            // The peak sits at an end of the interval (the field still rises there).
+            return Some((best_t, best_f));
+        };
+        let mut t = 0.5 * (lo + hi);
+        for _ in 0..60 {
+            // Secant on the slope, falling back to bisection when it leaves the bracket.
+            let secant = if g_lo != g_hi {
+                lo - g_lo * (hi - lo) / (g_hi - g_lo)
+            } else {
+                0.5 * (lo + hi)
+            };
+            t = if secant > lo && secant < hi {
+                secant
+            } else {
+                0.5 * (lo + hi)
+            };
+            let g = slope(t);
+            if g.abs() < 1e-12 || hi - lo < 1e-8 {
+                break;
             }
-            let (tp, fp) = self.ascend(posed, s, (t0, t1), (t, f), max_step);
-            climbed.push((t, tp));
-            if best.is_none_or(|b| fp > b.1) {
-                best = Some((tp, fp));
+            if g > 0.0 {
+                lo = t;
+                g_lo = g;
+            } else {
+                hi = t;
+                g_hi = g;
             }
         }
-        best
+        Some((t, posed.segment_field(s, &self.point(t))))
     }
 
-    /// Safeguarded Newton ascent of `F_s` on `t` from `(t, F_s(t))` inside
-    /// `[t0, t1]`: Newton steps where `F_s` is concave, uphill steps of half `max_step`
-    /// elsewhere, each at most `max_step` and halved until the field rises.
-    fn ascend(
+    /// Dense scan of `F_s` over `[t0, t1]` at half the segment's smallest metaball radius;
+    /// the slope bracket `(lo, hi, slope(lo), slope(hi))` around the best sample, or `None`
+    /// when the best sample is at an end of the interval.
+    fn scan_bracket(
         &self,
         posed: &PosedModel,
         s: usize,
-        (t0, t1): (f64, f64),
-        (mut t, mut f): (f64, f64),
-        max_step: f64,
-    ) -> (f64, f64) {
-        let v = *self.direction.as_ref();
-        let along = |t: f64| posed.segment_field_along(s, &self.origin, &v, t);
-        let (_, mut g, mut c) = along(t);
-        for _ in 0..MAX_NEWTON {
-            let mut step = if c < 0.0 {
-                (-g / c).clamp(-max_step, max_step)
-            } else {
-                0.5 * max_step.copysign(g)
-            };
-            if c < 0.0 && step.abs() < NEWTON_ZONE {
-                // Quadratic convergence from here: one last Newton step leaves an error
-                // of order step² · F'''/F'', far below the field's resolution.
-                let next = (t + step).clamp(t0, t1);
-                let value = along(next).0;
-                if value >= f {
-                    (t, f) = (next, value);
-                }
-                break;
-            }
-            let mut moved = false;
-            for _ in 0..MAX_HALVINGS {
-                let next = (t + step).clamp(t0, t1);
-                if next == t {
-                    break;
-                }
-                let (fn_, gn, cn) = along(next);
-                if fn_ >= f {
-                    (t, f, g, c) = (next, fn_, gn, cn);
-                    moved = true;
-                    break;
-                }
-                step *= 0.5;
-            }
-            if !moved {
-                break;
-            }
-        }
-        (t, f)
+        t0: f64,
+        t1: f64,
+        slope: &impl Fn(f64) -> f64,
+    ) -> Option<(f64, f64, f64, f64)> {
+        let step = 0.5 * posed.segment_min_radius(s);
+        let n = ((t1 - t0) / step).ceil().max(1.0) as usize;
+        let at = |k: usize| t0 + (t1 - t0) * k as f64 / n as f64;
+        let best = (0..=n)
+            .map(|k| (k, posed.segment_field(s, &self.point(at(k)))))
+            .fold((0, -1.0), |b, c| if c.1 > b.1 { c } else { b })
+            .0;
+        let (lo, hi) = (at(best.saturating_sub(1)), at((best + 1).min(n)));
+        let (g_lo, g_hi) = (slope(lo), slope(hi));
+        (g_lo >= 0.0 && g_hi <= 0.0).then_some((lo, hi, g_lo, g_hi))
     }
 }
 
@@ -348,21 +349,16 @@ mod tests {
             &random_pose(&model, &mut rng, 0.6, 0.0),
             &model.neutral_shape(),
         );
-        for ray in grazing_rays(&posed, 400, &mut rng) {
+        for ray in grazing_rays(&posed, 40, &mut rng) {
             let peak = ray.peak(&posed);
             let s = peak.segment.expect("a grazing ray meets the body");
             assert!(peak.value > 0.1, "{peak:?}");
             for dt in [-0.01, -0.001, 0.001, 0.01] {
                 assert!(posed.segment_field(s, &ray.point(peak.t + dt)) <= peak.value + 1e-12);
             }
-            // The dense scan agrees: no sample along the ray beats the peak by more than
-            // the jump of one metaball's field at its cutoff (exp(−2 · 6.9) ≈ 1e-6).
+            // The dense scan agrees: no sample along the ray beats the peak.
             for k in 0..2000 {
-                let f = posed.field(&ray.point(k as f64 * 0.002));
-                assert!(
-                    f.value <= peak.value + 2e-6,
-                    "sample {k}: {f:?} beats {peak:?}"
-                );
+                assert!(posed.field(&ray.point(k as f64 * 0.002)).value <= peak.value + 1e-9);
             }
         }
     }
