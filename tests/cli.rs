@@ -222,6 +222,30 @@ fn capture_command_fits_a_rendered_capture_and_draws_overlays() {
     assert_eq!(ious.len(), 3, "{stdout}");
     assert!(ious.iter().all(|&v| v > 0.6), "{ious:?}");
 
+    // Contours found in the images instead of the masks.
+    let images = softcap(&[
+        "capture",
+        capture,
+        "--frames",
+        "2",
+        "--keys",
+        "1",
+        "--contours",
+        "images",
+        "-o",
+        out_dir.to_str().unwrap(),
+    ]);
+    let stdout = String::from_utf8_lossy(&images.stdout);
+    assert!(images.status.success(), "{stdout}");
+    assert!(stdout.contains("snaxels on an edge"), "{stdout}");
+    let ious: Vec<f64> = stdout
+        .lines()
+        .filter_map(|l| l.split("with the masks ").nth(1))
+        .map(|v| v.trim().parse().unwrap())
+        .collect();
+    assert_eq!(ious.len(), 3, "{stdout}");
+    assert!(ious.iter().all(|&v| v > 0.4), "{ious:?}");
+
     let missing = softcap(&[
         "capture",
         "/nonexistent/capture",
