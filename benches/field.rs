@@ -148,31 +148,18 @@ fn normal_equations_4000(bencher: Bencher) {
 /// Silhouette rays of four views around the model at `pose` (the outer contours of its
 /// own masks, one ray per 4 × 4 pixels, about 1,500 rays).
 fn silhouette_ray_sets(model: &Model, pose: &Pose) -> Vec<softcap::observation::RaySet> {
-    use nalgebra::{Matrix3, Rotation3, Vector3};
-    use softcap::camera::Camera;
     use softcap::contour::{ContourOptions, outer_contour, rays_through};
     use softcap::mesh::{self, MeshOptions};
     use softcap::observation::RaySet;
     let posed = PosedModel::new(model, pose, &model.neutral_shape());
     let skin = mesh::extract(&posed, &MeshOptions { voxel: 0.008 });
-    let target = Point3::new(0.0, 0.95, 0.0);
-    [0.0f64, 90.0, 180.0, 270.0]
+    softcap::synthetic::ring_cameras(4, 3.0, 0.3, Point3::new(0.0, 0.95, 0.0))
+        .unwrap()
         .iter()
-        .map(|a| {
-            let a = a.to_radians();
-            let eye = target + Vector3::new(3.0 * a.sin(), 0.3, 3.0 * a.cos());
-            let z = (target - eye).normalize();
-            let x = z.cross(&Vector3::y()).normalize();
-            let y = z.cross(&x);
-            let r = Rotation3::from_matrix_unchecked(Matrix3::from_rows(&[
-                x.transpose(),
-                y.transpose(),
-                z.transpose(),
-            ]));
-            let camera = Camera::pinhole(700.0, 239.5, 319.5, r, -(r * eye.coords)).unwrap();
+        .map(|camera| {
             let mask = softcap::render::silhouette(&skin, 480, 640, |p| camera.project(p));
             RaySet::contour(
-                rays_through(&camera, &outer_contour(&mask, &ContourOptions::default())),
+                rays_through(camera, &outer_contour(&mask, &ContourOptions::default())),
                 "bench",
             )
             .unwrap()

@@ -225,3 +225,104 @@ pub fn visible_from(posed: &PosedModel, eye: &Point3<f64>, p: &Point3<f64>) -> b
     }
     true
 }
+
+/// A pinhole camera at `eye` looking at `target` in a y-up world (image x to the right,
+/// y down, OpenCV convention), `width × height` pixels, focal length `focal` pixels,
+/// principal point at the image centre.
+pub fn look_at(
+    eye: Point3<f64>,
+    target: Point3<f64>,
+    width: u32,
+    height: u32,
+    focal: f64,
+) -> Result<crate::camera::Camera, crate::camera::CameraError> {
+    let z = (target - eye).normalize();
+    let x = z.cross(&Vector3::y()).normalize();
+    let y = z.cross(&x);
+    let r = nalgebra::Rotation3::from_matrix_unchecked(nalgebra::Matrix3::from_rows(&[
+        x.transpose(),
+        y.transpose(),
+        z.transpose(),
+    ]));
+    let t = -(r * eye.coords);
+    let (cx, cy) = ((width as f64 - 1.0) / 2.0, (height as f64 - 1.0) / 2.0);
+    crate::camera::Camera::pinhole(focal, cx, cy, r, t)
+}
+
+/// `count` cameras evenly spaced on a horizontal circle of `radius` m around `target`
+/// (the first on +z), `raised` m above it, each looking at it: the synthetic rig of the
+/// silhouette tests and benchmarks (480 × 640 portrait, f = 700 px).
+pub fn ring_cameras(
+    count: usize,
+    radius: f64,
+    raised: f64,
+    target: Point3<f64>,
+) -> Result<Vec<crate::camera::Camera>, crate::camera::CameraError> {
+    (0..count)
+        .map(|k| {
+            let a = std::f64::consts::TAU * k as f64 / count as f64;
+            let eye = target + Vector3::new(radius * a.sin(), raised, radius * a.cos());
+            look_at(eye, target, 480, 640, 700.0)
+        })
+        .collect()
+}
+
+/// What a rig sees of a posed model: `n` noisy skin points (`noise` m, Gaussian) kept
+/// when both cameras of a stereo pair see them — `cameras[0]` and a second camera
+/// `baseline` m to its right (world +x) — and every camera's silhouette (255 = body).
+pub fn front_pair_observation(
+    posed: &PosedModel,
+    cameras: &[crate::camera::Camera],
+    baseline: f64,
+    n: usize,
+    noise: f64,
+    rng: &mut impl Rng,
+) -> (Vec<Point3<f64>>, Vec<image::GrayImage>) {
+    let mut seen = Vec::new();
+    if let Some(first) = cameras.first() {
+        let left = first.centre();
+        let right = left + Vector3::new(baseline, 0.0, 0.0);
+        let (points, clean) = noisy_cloud(posed, n, noise, 0.0, 0.0, rng);
+        seen = points
+            .into_iter()
+            .zip(&clean)
+            .filter(|(_, c)| visible_from(posed, &left, c) && visible_from(posed, &right, c))
+            .map(|(p, _)| p)
+            .collect();
+    }
+    let skin = crate::mesh::extract(posed, &crate::mesh::MeshOptions { voxel: 0.006 });
+    let masks = cameras
+        .iter()
+        .map(|c| {
+            let (w, h) = (2.0 * c.k()[(0, 2)] + 1.0, 2.0 * c.k()[(1, 2)] + 1.0);
+            crate::render::silhouette(&skin, w.round() as u32, h.round() as u32, |p| c.project(p))
+        })
+        .collect();
+    (seen, masks)
+}
+
+/// The arm-against-the-body sequence of the paper's Figs. 3 and 6, for the shipped human
+/// model: over `frames` frames the left upper arm comes 20° forward (from 10°) while the
+/// elbow bends by `flexion` degrees (from 20°), until the forearm lies in front of the
+/// belly. `None` when the model lacks the left arm's angles.
+pub fn arm_sweep(model: &Model, frames: usize, flexion: f64) -> Option<Vec<Pose>> {
+    let layout = model.layout();
+    let angle = |name: &str| Some(layout.index_of(name)? - 3);
+    let (out, forward, elbow) = (
+        angle("l_upper_arm.z")?,
+        angle("l_upper_arm.x")?,
+        angle("l_forearm.x")?,
+    );
+    Some(
+        (0..frames)
+            .map(|k| {
+                let s = k as f64 / (frames.max(2) - 1) as f64;
+                let mut pose = model.rest_pose();
+                pose.angles[out] = 10f64.to_radians();
+                pose.angles[forward] = -(10.0 + 20.0 * s).to_radians();
+                pose.angles[elbow] = -(20.0 + flexion * s).to_radians();
+                pose
+            })
+            .collect(),
+    )
+}

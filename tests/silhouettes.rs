@@ -3,7 +3,7 @@
 //! silhouette rays from cameras around the body pin the widths.
 
 use image::GrayImage;
-use nalgebra::{Point3, Rotation3, Vector3};
+use nalgebra::Point3;
 use rand::{SeedableRng, rngs::StdRng};
 use softcap::camera::Camera;
 use softcap::contour::{ContourOptions, iou, outer_contour, rays_through};
@@ -14,38 +14,14 @@ use softcap::model::Model;
 use softcap::observation::{ObservationSet, PointCloud, RaySet};
 use softcap::pose::Pose;
 use softcap::render;
-use softcap::synthetic::{noisy_cloud, sample_surface, visible_from};
+use softcap::synthetic::{front_pair_observation, sample_surface};
 
 const W: u32 = 480;
 const H: u32 = 640;
 
-/// A camera at `eye` looking at `target`, y-up world, 480×640 portrait, f = 700 px.
-fn look_at(eye: Point3<f64>, target: Point3<f64>) -> Camera {
-    let z = (target - eye).normalize();
-    let x = z.cross(&Vector3::y()).normalize(); // image right
-    let y = z.cross(&x); // image down
-    let r = Rotation3::from_matrix_unchecked(nalgebra::Matrix3::from_rows(&[
-        x.transpose(),
-        y.transpose(),
-        z.transpose(),
-    ]));
-    let t = -(r * eye.coords);
-    Camera::pinhole(700.0, (W - 1) as f64 / 2.0, (H - 1) as f64 / 2.0, r, t).unwrap()
-}
-
 /// Four cameras 90° apart on a 3 m circle, 0.3 m above the hips, looking at them.
 fn ring_cameras() -> Vec<Camera> {
-    let centre = Point3::new(0.0, 0.95, 0.0);
-    [0.0f64, 90.0, 180.0, 270.0]
-        .iter()
-        .map(|a| {
-            let a = a.to_radians();
-            look_at(
-                centre + Vector3::new(3.0 * a.sin(), 0.3, 3.0 * a.cos()),
-                centre,
-            )
-        })
-        .collect()
+    softcap::synthetic::ring_cameras(4, 3.0, 0.3, Point3::new(0.0, 0.95, 0.0)).unwrap()
 }
 
 /// What the rig sees of the model at `pose` (neutral shape): stereo from the front pair
@@ -58,21 +34,8 @@ fn observe(
     seed: u64,
 ) -> (PointCloud, Vec<GrayImage>) {
     let posed = PosedModel::new(model, pose, &model.neutral_shape());
-    let left = cameras[0].centre();
-    let right = left + Vector3::new(0.35, 0.0, 0.0);
     let mut rng = StdRng::seed_from_u64(seed);
-    let (points, clean) = noisy_cloud(&posed, 8000, 0.004, 0.0, 0.0, &mut rng);
-    let seen: Vec<Point3<f64>> = points
-        .into_iter()
-        .zip(&clean)
-        .filter(|(_, c)| visible_from(&posed, &left, c) && visible_from(&posed, &right, c))
-        .map(|(p, _)| p)
-        .collect();
-    let skin = mesh::extract(&posed, &MeshOptions { voxel: 0.006 });
-    let masks = cameras
-        .iter()
-        .map(|c| render::silhouette(&skin, W, H, |p| c.project(p)))
-        .collect();
+    let (seen, masks) = front_pair_observation(&posed, cameras, 0.35, 8000, 0.004, &mut rng);
     (PointCloud::new(seen, "front pair").unwrap(), masks)
 }
 
@@ -277,4 +240,62 @@ fn image_contours_find_the_true_outline() {
             "view {view}: {after} vs {before}"
         );
     }
+}
+
+/// The paper's Figs. 3 and 6 (`cargo run --release --example elbow` prints the table):
+/// the forearm swings in front of the belly, 8° per frame; tracked with a
+/// constant-velocity prediction, stereo from the front pair lets the elbow slide, the
+/// silhouettes of the four views hold it.
+#[test]
+fn silhouettes_keep_the_elbow_from_sliding() {
+    use softcap::synthetic::arm_sweep;
+    use softcap::track::{TrackOptions, track};
+    let model = Model::human();
+    let cameras = ring_cameras();
+    let truth = arm_sweep(&model, 12, 90.0).unwrap();
+    // The noise of draw 3 of the example, in which stereo alone slides.
+    let mut rng = StdRng::seed_from_u64(3);
+    let observed: Vec<(PointCloud, Vec<RaySet>)> = truth
+        .iter()
+        .map(|pose| {
+            let posed = PosedModel::new(&model, pose, &model.neutral_shape());
+            let (points, masks) =
+                front_pair_observation(&posed, &cameras, 0.35, 8000, 0.004, &mut rng);
+            let cloud = PointCloud::new(points, "front pair").unwrap();
+            (cloud, contour_rays(&cameras, &masks))
+        })
+        .collect();
+    let forearm = model.segment_index("l_forearm").unwrap();
+    let shape = model.neutral_shape();
+    let elbow = |pose: &Pose| {
+        PosedModel::new(&model, pose, &shape)
+            .segment_frame(forearm)
+            .1
+    };
+    let options = TrackOptions {
+        constant_velocity: true,
+        ..TrackOptions::default()
+    };
+    let errors = |with_silhouettes: bool| -> Vec<f64> {
+        let frames: Vec<Vec<&dyn ObservationSet>> = observed
+            .iter()
+            .map(|(c, r)| {
+                let mut v: Vec<&dyn ObservationSet> = vec![c];
+                if with_silhouettes {
+                    v.extend(r.iter().map(|s| s as &dyn ObservationSet));
+                }
+                v
+            })
+            .collect();
+        track(&model, &shape, &frames, &truth[0], &options, |_, _| {})
+            .iter()
+            .zip(&truth)
+            .map(|(t, p)| (elbow(&t.pose) - elbow(p)).norm() * 1e3)
+            .collect()
+    };
+    let (alone, with) = (errors(false), errors(true));
+    eprintln!("elbow error (mm), stereo alone: {alone:.1?}\nwith silhouettes: {with:.1?}");
+    assert!(with.iter().all(|&e| e < 5.0), "{with:?}");
+    let last = |e: &[f64]| e[e.len() - 1];
+    assert!(last(&with) * 3.0 < last(&alone), "{alone:?} vs {with:?}");
 }
