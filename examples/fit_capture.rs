@@ -2,10 +2,13 @@
 //! where the capture has masks, silhouette rays from every camera; then the silhouette
 //! agreement (IoU of the fitted model's projection with the masks, per view) and, when
 //! the capture has `gt/meshes/`, the distance of the true skin's vertices to the fitted
-//! skin. Runs twice: stereo alone, and stereo with silhouettes.
+//! skin, and the IoU in the cameras held out under `gt/holdout/`. Runs twice: stereo
+//! alone, and stereo with silhouettes. Where the rig gives no stereo (a wide ring), the
+//! masks' visual hull stands in for the stereo points.
 //!
 //! ```sh
 //! cargo run --release --example fit_capture -- ../shared/data/rendered/cesiumman_walk_trinocular [--frames N]
+//! cargo run --release --example fit_capture -- ../shared/data/rendered/fox_walk_ring5 --model quadruped
 //! ```
 
 use std::path::PathBuf;
@@ -15,8 +18,8 @@ use softcap::contour::{ContourOptions, iou};
 use softcap::field::PosedModel;
 use softcap::model::Model;
 use softcap::pipeline::{
-    CaptureObservations, fit_observed_sequence, model_silhouettes, skin_distances,
-    standing_behind_surface,
+    CaptureObservations, PointSource, fit_observed_sequence, model_silhouettes, skin_distances,
+    standing_at_median, standing_behind_surface,
 };
 use softcap::skeleton::Axis;
 use softcap::stereo::CloudOptions;
@@ -36,20 +39,41 @@ fn main() -> anyhow::Result<()> {
         .unwrap_or(usize::MAX);
     let capture = Capture::open(&root)?;
     let names: Vec<String> = capture.frames().iter().take(limit).cloned().collect();
-    let model = Model::human().with_up(Axis::Z);
+    let model = match args
+        .iter()
+        .position(|a| a == "--model")
+        .and_then(|i| args.get(i + 1))
+    {
+        Some(m) if m == "quadruped" => Model::quadruped(),
+        Some(m) if m != "human" => Model::from_toml_file(std::path::Path::new(m))?,
+        _ => Model::human(),
+    }
+    .with_up(Axis::Z);
+    // Cameras the fit never sees, when the capture holds some out (`gt/holdout/`).
+    let holdout = root.join("gt/holdout");
+    let holdout = holdout
+        .join("intri.yml")
+        .exists()
+        .then(|| Capture::open(&holdout))
+        .transpose()?;
     let t = std::time::Instant::now();
     let seen = CaptureObservations::load(
         &capture,
         &names,
         &CloudOptions::default(),
         &ContourOptions::default(),
-        |_, _, _| {},
+        |_, _, _, _| {},
     )?;
     let (clouds, rays) = (&seen.clouds, &seen.rays);
     println!(
-        "{} frames: {:.0} stereo points and {:.0} silhouette rays per frame on average ({:.1} s)",
+        "{} frames: {:.0} {} and {:.0} silhouette rays per frame on average ({:.1} s)",
         names.len(),
         clouds.iter().map(|c| c.points().len()).sum::<usize>() as f64 / names.len() as f64,
+        if seen.sources.contains(&PointSource::VisualHull) {
+            "visual-hull points (no stereo match)"
+        } else {
+            "stereo points"
+        },
         rays.iter()
             .map(|r| r.iter().map(|s| s.rays().len()).sum::<usize>())
             .sum::<usize>() as f64
@@ -64,8 +88,9 @@ fn main() -> anyhow::Result<()> {
             .camera(&calib.names[0])
             .map(|c| c.centre())
             .unwrap_or_default();
-        let result = fit_observed_sequence(&model, &observations, 3, |k| {
-            standing_behind_surface(&model, &clouds[k], &eye, 0.1)
+        let result = fit_observed_sequence(&model, &observations, 3, |k| match seen.sources[k] {
+            PointSource::Stereo => standing_behind_surface(&model, &clouds[k], &eye, 0.1),
+            PointSource::VisualHull => standing_at_median(&model, &clouds[k]),
         });
         let elapsed = t.elapsed().as_secs_f64();
         for (k, fr) in result.frames.iter().enumerate() {
@@ -81,6 +106,11 @@ fn main() -> anyhow::Result<()> {
             );
         }
         let mut ious = vec![0.0; calib.names.len()];
+        let held_names = holdout
+            .as_ref()
+            .map(|h| h.calibration().names.clone())
+            .unwrap_or_default();
+        let mut held = vec![0.0; held_names.len()];
         let (mut dist, mut count) = (0.0, 0usize);
         for (f, frame) in names.iter().zip(&result.frames) {
             let posed = PosedModel::new(&model, &frame.pose, &result.shape);
@@ -98,6 +128,25 @@ fn main() -> anyhow::Result<()> {
                     .enumerate()
                 {
                     ious[k] += iou(mask, &silhouette);
+                }
+            }
+            if let Some(h) = &holdout {
+                let loaded = h.load_frame(f)?;
+                if let Some(masks) = &loaded.masks {
+                    let hc = h.calibration();
+                    let views: Vec<_> = hc
+                        .names
+                        .iter()
+                        .zip(masks)
+                        .filter_map(|(name, m)| Some((hc.camera(name)?, m.width(), m.height())))
+                        .collect();
+                    for (k, (mask, silhouette)) in masks
+                        .iter()
+                        .zip(model_silhouettes(&posed, &views))
+                        .enumerate()
+                    {
+                        held[k] += iou(mask, &silhouette);
+                    }
                 }
             }
             let gt = root.join("gt/meshes").join(format!("{f}.ply"));
@@ -127,6 +176,17 @@ fn main() -> anyhow::Result<()> {
             dist / count.max(1) as f64 * 1e3,
             elapsed
         );
+        if !held.is_empty() {
+            println!(
+                "  held-out views: IoU {}",
+                held_names
+                    .iter()
+                    .zip(&held)
+                    .map(|(c, v)| format!("{c}: {:.3}", v / n))
+                    .collect::<Vec<_>>()
+                    .join(", ")
+            );
+        }
     }
     Ok(())
 }

@@ -8,6 +8,7 @@ use nalgebra::{Point2, Point3, Vector3};
 
 use crate::camera::Camera;
 use crate::capture::Capture;
+use crate::contour::hull::{HullOptions, visual_hull_surface};
 use crate::contour::snake::{self, EdgeMap, SnakeOptions, outline_snaxels};
 use crate::contour::{ContourOptions, outer_contour, rays_through};
 use crate::field::PosedModel;
@@ -275,15 +276,25 @@ pub fn fit_sequence_with_image_contours(
     ))
 }
 
+/// Where a frame's 3-D points came from.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum PointSource {
+    Stereo,
+    /// The surface of the masks' visual hull ([`visual_hull_surface`]): the rig gave no
+    /// stereo points (its cameras are too far apart to match).
+    VisualHull,
+}
+
 /// The observations of one capture frame: the stereo cloud of the rig (pairs sharing
 /// the first camera) and, when the capture has masks, one silhouette-ray set per
-/// camera from the masks' outer contours.
+/// camera from the masks' outer contours. When stereo finds no point and the frame has
+/// masks, the surface of the masks' visual hull takes the cloud's place.
 pub fn frame_observations(
     capture: &Capture,
     frame: &str,
     stereo: &CloudOptions,
     contour: &ContourOptions,
-) -> Result<(PointCloud, Vec<RaySet>), PipelineError> {
+) -> Result<(PointCloud, Vec<RaySet>, PointSource), PipelineError> {
     let images = capture.load_frame(frame)?;
     let calib = capture.calibration();
     let sizes: Vec<(usize, usize)> = images
@@ -293,24 +304,31 @@ pub fn frame_observations(
         .collect();
     let reference = calib.names.first().cloned().unwrap_or_default();
     let rig = StereoRig::reference_pairs(calib, &sizes, &reference)?;
-    let (points, _) = rig.cloud(&images, stereo)?;
-    let cloud = PointCloud::new(
-        points,
-        &format!("{} frame {frame}", capture.root().display()),
-    )?;
+    let (mut points, _) = rig.cloud(&images, stereo)?;
+    let mut source = PointSource::Stereo;
     let mut rays = Vec::new();
     if let Some(masks) = &images.masks {
+        let mut views = Vec::new();
         for (name, mask) in calib.names.iter().zip(masks) {
             let camera = calib
                 .camera(name)
                 .ok_or_else(|| PipelineError::NoCamera(name.clone()))?;
+            views.push((camera, mask));
             let pixels = outer_contour(mask, contour);
             if !pixels.is_empty() {
                 rays.push(RaySet::contour(rays_through(camera, &pixels), name)?);
             }
         }
+        if points.is_empty() {
+            points = visual_hull_surface(&views, &HullOptions::default());
+            source = PointSource::VisualHull;
+        }
     }
-    Ok((cloud, rays))
+    let cloud = PointCloud::new(
+        points,
+        &format!("{} frame {frame}", capture.root().display()),
+    )?;
+    Ok((cloud, rays, source))
 }
 
 /// Why a capture frame could not be turned into observations.
@@ -351,6 +369,7 @@ pub struct CaptureObservations {
     pub clouds: Vec<PointCloud>,
     /// Per frame, one contour-ray set per camera with a mask.
     pub rays: Vec<Vec<RaySet>>,
+    pub sources: Vec<PointSource>,
 }
 
 impl CaptureObservations {
@@ -360,24 +379,26 @@ impl CaptureObservations {
         frames: &[String],
         stereo: &CloudOptions,
         contour: &ContourOptions,
-        mut on_frame: impl FnMut(&str, &PointCloud, &[RaySet]),
+        mut on_frame: impl FnMut(&str, &PointCloud, &[RaySet], PointSource),
     ) -> Result<CaptureObservations, PipelineError> {
-        let (mut clouds, mut rays) = (Vec::new(), Vec::new());
+        let (mut clouds, mut rays, mut sources) = (Vec::new(), Vec::new(), Vec::new());
         for f in frames {
-            let (c, r) = frame_observations(capture, f, stereo, contour).map_err(|e| {
+            let (c, r, source) = frame_observations(capture, f, stereo, contour).map_err(|e| {
                 PipelineError::Frame {
                     frame: f.clone(),
                     source: Box::new(e),
                 }
             })?;
-            on_frame(f, &c, &r);
+            on_frame(f, &c, &r, source);
             clouds.push(c);
             rays.push(r);
+            sources.push(source);
         }
         Ok(CaptureObservations {
             frames: frames.to_vec(),
             clouds,
             rays,
+            sources,
         })
     }
 

@@ -246,6 +246,35 @@ fn capture_command_fits_a_rendered_capture_and_draws_overlays() {
     assert_eq!(ious.len(), 3, "{stdout}");
     assert!(ious.iter().all(|&v| v > 0.4), "{ious:?}");
 
+    // A wide camera ring gives no stereo: the masks' visual hull stands in for it, and
+    // the quadruped model fits the fox through its silhouettes.
+    let fox = concat!(
+        env!("CARGO_MANIFEST_DIR"),
+        "/../shared/data/rendered/fox_walk_ring5"
+    );
+    let ring = softcap(&[
+        "capture",
+        fox,
+        "--model",
+        "quadruped",
+        "--frames",
+        "2",
+        "--keys",
+        "1",
+        "-o",
+        out_dir.join("fox").to_str().unwrap(),
+    ]);
+    let stdout = String::from_utf8_lossy(&ring.stdout);
+    assert!(ring.status.success(), "{stdout}");
+    assert!(stdout.contains("visual-hull points"), "{stdout}");
+    let ious: Vec<f64> = stdout
+        .lines()
+        .filter_map(|l| l.split("with the masks ").nth(1))
+        .map(|v| v.trim().parse().unwrap())
+        .collect();
+    assert_eq!(ious.len(), 3, "{stdout}");
+    assert!(ious.iter().all(|&v| v > 0.6), "{ious:?}");
+
     let missing = softcap(&[
         "capture",
         "/nonexistent/capture",

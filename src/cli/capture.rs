@@ -10,8 +10,9 @@ use softcap::contour::{ContourOptions, iou};
 use softcap::field::PosedModel;
 use softcap::io::pose as pose_io;
 use softcap::pipeline::{
-    CaptureObservations, ImageContourOptions, PipelineError, View, fit_observed_sequence,
-    fit_sequence_with_image_contours, model_silhouettes, standing_behind_surface,
+    CaptureObservations, ImageContourOptions, PipelineError, PointSource, View,
+    fit_observed_sequence, fit_sequence_with_image_contours, model_silhouettes, standing_at_median,
+    standing_behind_surface,
 };
 use softcap::stereo::CloudOptions;
 
@@ -72,10 +73,14 @@ pub fn run(args: CaptureArgs) -> anyhow::Result<()> {
         &names,
         &CloudOptions::default(),
         &ContourOptions::default(),
-        |f, c, r| {
+        |f, c, r, source| {
             println!(
-                "frame {f}: {} stereo points, {} silhouette rays",
+                "frame {f}: {} {}, {} silhouette rays",
                 c.points().len(),
+                match source {
+                    PointSource::Stereo => "stereo points",
+                    PointSource::VisualHull => "visual-hull points (no stereo match)",
+                },
                 r.iter().map(|s| s.rays().len()).sum::<usize>()
             )
         },
@@ -99,7 +104,11 @@ pub fn run(args: CaptureArgs) -> anyhow::Result<()> {
         .and_then(|n| calib.camera(n))
         .map(|c| c.centre())
         .context("the calibration has no cameras")?;
-    let start = |k: usize| standing_behind_surface(&model, &seen.clouds[k], &eye, 0.1);
+    // Stereo sees the near side of the body; the visual hull surrounds it.
+    let start = |k: usize| match seen.sources[k] {
+        PointSource::Stereo => standing_behind_surface(&model, &seen.clouds[k], &eye, 0.1),
+        PointSource::VisualHull => standing_at_median(&model, &seen.clouds[k]),
+    };
     let options = ImageContourOptions::default();
     let (result, found) = if contours == Contours::Images {
         let views = |k: usize| -> Result<Vec<View>, PipelineError> {
