@@ -3,9 +3,10 @@
 //! `TRIALS` random bodies (4,000 skin points, 5 mm noise, 10 % outliers) are fitted from
 //! random starts; a trial reaches the optimum when its final `F − L` cost is within 1 %
 //! of the cost at the true pose. Compares the paper's objective alone with softcap's
-//! staged schedule.
+//! staged schedule and its restarts.
 //!
-//! `cargo run --release --example basin [TRIALS]`
+//! `cargo run --release --example basin [TRIALS [RESTARTS [SPREAD_DEGREES]]]` (the
+//! defaults: 20 trials, [`FitOptions`]'s restarts and spread)
 
 use std::time::Instant;
 
@@ -21,6 +22,15 @@ fn main() {
         .nth(1)
         .and_then(|a| a.parse().ok())
         .unwrap_or(20);
+    let defaults = FitOptions::default();
+    let restarts: usize = std::env::args()
+        .nth(2)
+        .and_then(|a| a.parse().ok())
+        .unwrap_or(defaults.restarts);
+    let spread: f64 = std::env::args()
+        .nth(3)
+        .and_then(|a| a.parse::<f64>().ok())
+        .map_or(defaults.restart_spread, f64::to_radians);
     let model = Model::human();
     let layout = model.layout();
     let seq = SequenceLayout::new(&model, 1);
@@ -36,7 +46,14 @@ fn main() {
     ] {
         for (name, options) in [
             ("F − L only (paper)", FitOptions::field_only()),
-            ("staged (default)", FitOptions::default()),
+            (
+                "staged",
+                FitOptions {
+                    restarts,
+                    restart_spread: spread,
+                    ..FitOptions::default()
+                },
+            ),
         ] {
             let mut reached = 0;
             let mut times = Vec::new();
@@ -69,7 +86,12 @@ fn main() {
             }
             times.sort_by(f64::total_cmp);
             println!(
-                "| {deg:.0}° / {cm:.0} cm | {name} | {reached}/{trials} ({:.0} %) | {:.0} ms |",
+                "| {deg:.0}° / {cm:.0} cm | {name}{} | {reached}/{trials} ({:.0} %) | {:.0} ms |",
+                if options.restarts > 0 {
+                    format!(", {} restarts", options.restarts)
+                } else {
+                    String::new()
+                },
                 100.0 * reached as f64 / trials as f64,
                 times[times.len() / 2] * 1e3
             );

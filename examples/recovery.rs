@@ -1,11 +1,12 @@
 //! Per-DOF accuracy of the pose fit on synthetic data, and which DOFs the data cannot
 //! determine. `TRIALS` random bodies (4,000 skin points, 5 mm noise, 10 % outliers),
-//! each fitted from a start 10° per joint and 2 cm away; for every DOF: the RMS error
+//! each fitted from a start up to `DEGREES` per joint and `CM` away (default 20° and
+//! 5 cm); for every DOF: the RMS error
 //! over the trials that reached the optimum and the median marginal standard deviation
 //! at the optimum (the spread the data leave it). A DOF is *determined* when that
 //! spread is below 0.5°.
 //!
-//! `cargo run --release --example recovery [TRIALS]`
+//! `cargo run --release --example recovery [TRIALS [DEGREES [CM]]]`
 
 use rand::{SeedableRng, rngs::StdRng};
 use softcap::field::PosedModel;
@@ -19,6 +20,13 @@ fn main() {
         .nth(1)
         .and_then(|a| a.parse().ok())
         .unwrap_or(10);
+    let arg = |k: usize, default: f64| {
+        std::env::args()
+            .nth(k)
+            .and_then(|a| a.parse().ok())
+            .unwrap_or(default)
+    };
+    let (degrees, cm): (f64, f64) = (arg(2, 20.0), arg(3, 5.0));
     let model = Model::human();
     let layout = model.layout();
     let seq = SequenceLayout::new(&model, 1);
@@ -40,7 +48,7 @@ fn main() {
         let frames = [Frame {
             observations: vec![&cloud],
         }];
-        let start = perturb_pose(&model, &truth, &mut rng, 10f64.to_radians(), 0.02);
+        let start = perturb_pose(&model, &truth, &mut rng, degrees.to_radians(), cm / 100.0);
         let truth_params = seq.assemble(&[truth.to_params(&shape)]);
         let result = fit(
             &model,

@@ -30,6 +30,7 @@
 use std::collections::BTreeMap;
 
 use nalgebra::{DMatrix, DVector};
+use rand::{Rng, SeedableRng, rngs::StdRng};
 use rayon::prelude::*;
 
 use crate::field::PosedModel;
@@ -119,6 +120,16 @@ pub struct FitOptions {
     /// segment) where they were instead of letting them drift; well-observed parameters
     /// move by a negligible fraction of this. Default 1e-3; 0 disables it.
     pub prior_stiffness: f64,
+    /// Basin hopping against local minima of the limbs (a knee folded the wrong way, an
+    /// elbow's flexion traded for its twist): after the fit, this many times, every free
+    /// joint angle of the best result so far is moved by a random amount up to
+    /// `restart_spread` and the stages run again from there; a result replaces the best
+    /// when its `F − L` objective (with the first result's Eq. 6 weights) is lower.
+    /// Seeded, so fits stay deterministic. Default 2 (0 for tracking, which starts near
+    /// the answer).
+    pub restarts: usize,
+    /// Radians. Default 15°.
+    pub restart_spread: f64,
 }
 
 impl Default for FitOptions {
@@ -138,6 +149,8 @@ impl Default for FitOptions {
             inlier_distance: 0.02,
             inlier_subsample: 1,
             prior_stiffness: 0.0,
+            restarts: 2,
+            restart_spread: 15f64.to_radians(),
         }
     }
 }
@@ -147,6 +160,7 @@ impl FitOptions {
     pub fn field_only() -> FitOptions {
         FitOptions {
             stages: vec![Stage::field(50)],
+            restarts: 0,
             ..FitOptions::default()
         }
     }
@@ -651,8 +665,53 @@ fn param_depths(model: &Model, layout: &SequenceLayout) -> Vec<usize> {
 }
 
 /// Fits `frames` from `init` (a [`SequenceLayout`] vector), freeing `free` (global
-/// indices), through the stages of `options`.
+/// indices), through the stages of `options`, then hops out of local minima
+/// ([`FitOptions::restarts`]).
 pub fn fit(
+    model: &Model,
+    frames: &[Frame],
+    init: &[f64],
+    free: &[usize],
+    options: &FitOptions,
+) -> FitResult {
+    let mut best = fit_stages(model, frames, init, free, options);
+    if options.restarts == 0 || best.failure.is_some() {
+        return best;
+    }
+    let layout = SequenceLayout::new(model, frames.len());
+    let (lower, upper) = layout.bounds(model);
+    let mut judge = FitProblem::new(model, frames, Residual::Field, None, options.parallel);
+    judge.set_weights(best.weights.clone());
+    let mut best_cost = judge.objective(&best.params);
+    let mut rng = StdRng::seed_from_u64(RESTART_SEED);
+    let angles: Vec<usize> = free
+        .iter()
+        .copied()
+        .filter(|&i| i >= layout.shape_len && (i - layout.shape_len) % layout.pose_len >= 3)
+        .collect();
+    for _ in 0..options.restarts {
+        let mut start = best.params.clone();
+        for &i in &angles {
+            let a = start[i] + rng.random_range(-1.0..=1.0) * options.restart_spread;
+            start[i] = a.clamp(lower[i], upper[i]);
+        }
+        let candidate = fit_stages(model, frames, &start, free, options);
+        if candidate.failure.is_some() {
+            continue;
+        }
+        let cost = judge.objective(&candidate.params);
+        if cost < best_cost {
+            (best, best_cost) = (candidate, cost);
+        }
+    }
+    best
+}
+
+/// Seed of the restarts' random moves.
+const RESTART_SEED: u64 = 0x5eed;
+
+/// One pass of [`fit`]'s stages from `init`.
+fn fit_stages(
     model: &Model,
     frames: &[Frame],
     init: &[f64],

@@ -103,7 +103,10 @@ pub fn fit_observed_sequence(
         &frames,
         &seq.assemble(&key_params),
         &all,
-        &FitOptions::default(),
+        &FitOptions {
+            restarts: 0,
+            ..FitOptions::default()
+        },
     );
     let (first, shape) = Pose::from_params(layout, &seq.frame_params(&joint.params, 0));
     let tracked = track(
@@ -155,7 +158,12 @@ fn key_poses(
                 &frames,
                 &one.assemble(&[start(k).to_params(&model.neutral_shape())]),
                 &one.in_every_frame(&pose_free),
-                &FitOptions::default(),
+                // Restarts did not raise the capture figures (BENCHMARKS.md) and cost
+                // three times the time.
+                &FitOptions {
+                    restarts: 0,
+                    ..FitOptions::default()
+                },
             );
             one.frame_params(&r.params, 0)
         })
@@ -228,6 +236,7 @@ pub fn fit_sequence_with_image_contours(
             &all,
             &FitOptions {
                 prior_stiffness: SHAPE_PRIOR,
+                restarts: 0,
                 ..FitOptions::default()
             },
         );
@@ -576,6 +585,7 @@ pub fn refine_with_image_contours(
     let fit_options = FitOptions {
         stages: vec![crate::fit::Stage::field(15)],
         prior_stiffness: 1e-3,
+        restarts: 0,
         ..FitOptions::default()
     };
     let cameras: Vec<(&Camera, &image::RgbImage)> = views.iter().map(|v| (v.1, v.2)).collect();

@@ -54,6 +54,7 @@ impl Default for TrackOptions {
                 ],
                 prior_stiffness: 1e-3,
                 inlier_subsample: 4,
+                restarts: 0,
                 ..FitOptions::default()
             },
             constant_velocity: false,

@@ -68,13 +68,13 @@ fn pose_trial(seed: u64, max_deg: f64, max_shift: f64) -> Outcome {
 
 #[test]
 fn pose_is_recovered_from_noisy_points_with_outliers() {
-    // 4,000 skin points, 5 mm noise, 10 % outliers, start up to 10° per joint and 2 cm
-    // off. Not every start that far converges (BENCHMARKS.md: 85 % at this distance,
-    // 95 % at 5°); the test demands 5 of 6.
-    let outcomes: Vec<Outcome> = (0..6).map(|seed| pose_trial(seed, 10.0, 0.02)).collect();
+    // 4,000 skin points, 5 mm noise, 10 % outliers, start up to 20° per joint and 5 cm
+    // off. Not every start that far converges (BENCHMARKS.md: 90 % of 20 random trials
+    // at this distance, 100 % at 15°); these six (fits are deterministic) all must.
+    let outcomes: Vec<Outcome> = (0..6).map(|seed| pose_trial(seed, 20.0, 0.05)).collect();
     let reached: Vec<&Outcome> = outcomes.iter().filter(|o| o.cost_ratio <= 1.01).collect();
     assert!(
-        reached.len() >= 5,
+        reached.len() == outcomes.len(),
         "cost ratios {:?}",
         outcomes.iter().map(|o| o.cost_ratio).collect::<Vec<_>>()
     );
