@@ -188,3 +188,60 @@ fn normal_equations_silhouette_rays(bencher: Bencher) {
     let mut problem = FitProblem::new(&model, &frames, Residual::Field, None, true);
     bencher.bench_local(|| divan::black_box(problem.normal_equations(&params, &free).cost));
 }
+
+/// Tracking one frame of a real-sized capture: CesiumMan's frame 1 in front of the
+/// trinocular rig (`../shared/data/rendered/cesiumman_walk_trinocular`: ~11,900 stereo
+/// points, ~930 mask contour rays of three views), from frame 0's fitted pose, with the
+/// default tracking stages on 2 threads; without and with the silhouette rays.
+#[divan::bench(args = [false, true])]
+fn track_capture_frame(bencher: Bencher, silhouettes: bool) {
+    use softcap::capture::Capture;
+    use softcap::contour::ContourOptions;
+    use softcap::fit::{Frame, SequenceLayout, fit};
+    use softcap::pipeline::{CaptureObservations, fit_observed_sequence, standing_behind_surface};
+    use softcap::skeleton::Axis;
+    use softcap::stereo::CloudOptions;
+    use softcap::track::TrackOptions;
+    let root = std::path::Path::new(env!("CARGO_MANIFEST_DIR"))
+        .join("../shared/data/rendered/cesiumman_walk_trinocular");
+    let capture = Capture::open(&root).expect("the benchmark reads the shared data");
+    let names: Vec<String> = capture.frames()[..2].to_vec();
+    let seen = CaptureObservations::load(
+        &capture,
+        &names,
+        &CloudOptions::default(),
+        &ContourOptions::default(),
+        |_, _, _, _| {},
+    )
+    .unwrap();
+    let model = Model::human().with_up(Axis::Z);
+    let observations = seen.sets(true);
+    let eye = capture.calibration().cameras[0].centre();
+    let fitted = fit_observed_sequence(&model, &observations[..1], 1, |k| {
+        standing_behind_surface(&model, &seen.clouds[k], &eye, 0.1)
+    });
+    let sets = seen.sets(silhouettes);
+    let frames = [Frame {
+        observations: sets[1].clone(),
+    }];
+    eprintln!(
+        "track_capture_frame: {} points, {} rays",
+        seen.clouds[1].points().len(),
+        if silhouettes {
+            seen.rays[1].iter().map(|r| r.rays().len()).sum::<usize>()
+        } else {
+            0
+        }
+    );
+    let seq = SequenceLayout::new(&model, 1);
+    let init = seq.assemble(&[fitted.frames[0].pose.to_params(&fitted.shape)]);
+    let free = seq.in_every_frame(&(0..model.layout().pose_len()).collect::<Vec<_>>());
+    let options = TrackOptions::default().fit;
+    let pool = rayon::ThreadPoolBuilder::new()
+        .num_threads(2)
+        .build()
+        .unwrap();
+    bencher.bench_local(|| {
+        pool.install(|| divan::black_box(fit(&model, &frames, &init, &free, &options).params[0]))
+    });
+}
