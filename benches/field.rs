@@ -211,6 +211,7 @@ fn track_capture_frame(bencher: Bencher, silhouettes: bool) {
         &names,
         &CloudOptions::default(),
         &ContourOptions::default(),
+        Axis::Z,
         |_, _, _, _| {},
     )
     .unwrap();

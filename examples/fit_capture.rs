@@ -62,6 +62,7 @@ fn main() -> anyhow::Result<()> {
         &names,
         &CloudOptions::default(),
         &ContourOptions::default(),
+        model.up(),
         |_, _, _, _| {},
     )?;
     let (clouds, rays) = (&seen.clouds, &seen.rays);
@@ -89,7 +90,9 @@ fn main() -> anyhow::Result<()> {
             .map(|c| c.centre())
             .unwrap_or_default();
         let result = fit_observed_sequence(&model, &observations, 3, |k| match seen.sources[k] {
-            PointSource::Stereo => standing_behind_surface(&model, &clouds[k], &eye, 0.1),
+            PointSource::Stereo | PointSource::StereoSubject => {
+                standing_behind_surface(&model, &clouds[k], &eye, 0.1)
+            }
             PointSource::VisualHull => standing_at_median(&model, &clouds[k]),
         });
         let elapsed = t.elapsed().as_secs_f64();

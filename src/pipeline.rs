@@ -16,6 +16,8 @@ use crate::fit::{FitOptions, Frame, SequenceLayout, fit};
 use crate::model::Model;
 use crate::observation::{ObservationSet, PointCloud, Ray, RaySet};
 use crate::pose::{Pose, Shape};
+use crate::skeleton::Axis;
+use crate::stereo::subject::{SubjectOptions, isolate_subject, rig_aim};
 use crate::stereo::{CloudOptions, StereoRig};
 use crate::track::{TrackOptions, TrackedFrame, track};
 
@@ -289,6 +291,9 @@ pub fn fit_sequence_with_image_contours(
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub enum PointSource {
     Stereo,
+    /// Stereo over the whole scene (no masks), cut down to the subject
+    /// ([`isolate_subject`]).
+    StereoSubject,
     /// The surface of the masks' visual hull ([`visual_hull_surface`]): the rig gave no
     /// stereo points (its cameras are too far apart to match).
     VisualHull,
@@ -297,12 +302,15 @@ pub enum PointSource {
 /// The observations of one capture frame: the stereo cloud of the rig (pairs sharing
 /// the first camera) and, when the capture has masks, one silhouette-ray set per
 /// camera from the masks' outer contours. When stereo finds no point and the frame has
-/// masks, the surface of the masks' visual hull takes the cloud's place.
+/// masks, the surface of the masks' visual hull takes the cloud's place; without masks
+/// (or with `stereo.use_masks` false, which ignores them altogether), the whole-scene
+/// cloud is cut down to the subject (`up`: the world's up axis).
 pub fn frame_observations(
     capture: &Capture,
     frame: &str,
     stereo: &CloudOptions,
     contour: &ContourOptions,
+    up: Axis,
 ) -> Result<(PointCloud, Vec<RaySet>, PointSource), PipelineError> {
     let images = capture.load_frame(frame)?;
     let calib = capture.calibration();
@@ -316,7 +324,7 @@ pub fn frame_observations(
     let (mut points, _) = rig.cloud(&images, stereo)?;
     let mut source = PointSource::Stereo;
     let mut rays = Vec::new();
-    if let Some(masks) = &images.masks {
+    if let Some(masks) = images.masks.as_ref().filter(|_| stereo.use_masks) {
         let mut views = Vec::new();
         for (name, mask) in calib.names.iter().zip(masks) {
             let camera = calib
@@ -331,6 +339,12 @@ pub fn frame_observations(
         if points.is_empty() {
             points = visual_hull_surface(&views, &HullOptions::default());
             source = PointSource::VisualHull;
+        }
+    } else {
+        let cameras: Vec<&Camera> = calib.cameras.iter().collect();
+        if let Some(aim) = rig_aim(&cameras) {
+            points = isolate_subject(&points, &up.unit(), &aim, &SubjectOptions::default());
+            source = PointSource::StereoSubject;
         }
     }
     let cloud = PointCloud::new(
@@ -388,16 +402,18 @@ impl CaptureObservations {
         frames: &[String],
         stereo: &CloudOptions,
         contour: &ContourOptions,
+        up: Axis,
         mut on_frame: impl FnMut(&str, &PointCloud, &[RaySet], PointSource),
     ) -> Result<CaptureObservations, PipelineError> {
         let (mut clouds, mut rays, mut sources) = (Vec::new(), Vec::new(), Vec::new());
         for f in frames {
-            let (c, r, source) = frame_observations(capture, f, stereo, contour).map_err(|e| {
-                PipelineError::Frame {
-                    frame: f.clone(),
-                    source: Box::new(e),
-                }
-            })?;
+            let (c, r, source) =
+                frame_observations(capture, f, stereo, contour, up).map_err(|e| {
+                    PipelineError::Frame {
+                        frame: f.clone(),
+                        source: Box::new(e),
+                    }
+                })?;
             on_frame(f, &c, &r, source);
             clouds.push(c);
             rays.push(r);

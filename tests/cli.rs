@@ -222,7 +222,8 @@ fn capture_command_fits_a_rendered_capture_and_draws_overlays() {
     assert_eq!(ious.len(), 3, "{stdout}");
     assert!(ious.iter().all(|&v| v > 0.6), "{ious:?}");
 
-    // Contours found in the images instead of the masks.
+    // As if there were no masks: stereo over the whole scene cut down to the subject,
+    // contours found in the images; the masks only score the result.
     let images = softcap(&[
         "capture",
         capture,
@@ -230,14 +231,14 @@ fn capture_command_fits_a_rendered_capture_and_draws_overlays() {
         "2",
         "--keys",
         "1",
-        "--contours",
-        "images",
+        "--ignore-masks",
         "-o",
         out_dir.to_str().unwrap(),
     ]);
     let stdout = String::from_utf8_lossy(&images.stdout);
     assert!(images.status.success(), "{stdout}");
     assert!(stdout.contains("snaxels on an edge"), "{stdout}");
+    assert!(stdout.contains("stereo points on the subject"), "{stdout}");
     let ious: Vec<f64> = stdout
         .lines()
         .filter_map(|l| l.split("with the masks ").nth(1))

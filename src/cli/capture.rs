@@ -46,6 +46,10 @@ pub struct CaptureArgs {
     /// (stereo points only). Default: masks when the capture has them, else images.
     #[arg(long, value_enum)]
     contours: Option<Contours>,
+    /// Fit as if the capture had no masks (stereo over the whole scene, cut down to the
+    /// subject; contours from the images); the masks then only score the fit (IoU).
+    #[arg(long)]
+    ignore_masks: bool,
     /// Contour-and-fit rounds of the final refinement with `--contours images`.
     #[arg(long, default_value_t = 2)]
     refinements: usize,
@@ -71,14 +75,19 @@ pub fn run(args: CaptureArgs) -> anyhow::Result<()> {
     let seen = CaptureObservations::load(
         &capture,
         &names,
-        &CloudOptions::default(),
+        &CloudOptions {
+            use_masks: !args.ignore_masks,
+            ..CloudOptions::default()
+        },
         &ContourOptions::default(),
+        model.up(),
         |f, c, r, source| {
             println!(
                 "frame {f}: {} {}, {} silhouette rays",
                 c.points().len(),
                 match source {
                     PointSource::Stereo => "stereo points",
+                    PointSource::StereoSubject => "stereo points on the subject",
                     PointSource::VisualHull => "visual-hull points (no stereo match)",
                 },
                 r.iter().map(|s| s.rays().len()).sum::<usize>()
@@ -86,14 +95,15 @@ pub fn run(args: CaptureArgs) -> anyhow::Result<()> {
         },
     )
     .with_context(|| args.capture.display().to_string())?;
-    let contours = args.contours.unwrap_or(if capture.has_masks() {
+    let masked = capture.has_masks() && !args.ignore_masks;
+    let contours = args.contours.unwrap_or(if masked {
         Contours::Masks
     } else {
         Contours::Images
     });
     anyhow::ensure!(
-        contours != Contours::Masks || capture.has_masks(),
-        "{}: --contours masks, but the capture has no masks/",
+        contours != Contours::Masks || masked,
+        "{}: --contours masks, but the capture has no masks/ (or --ignore-masks)",
         args.capture.display()
     );
     let observations = seen.sets(contours == Contours::Masks);
@@ -106,7 +116,9 @@ pub fn run(args: CaptureArgs) -> anyhow::Result<()> {
         .context("the calibration has no cameras")?;
     // Stereo sees the near side of the body; the visual hull surrounds it.
     let start = |k: usize| match seen.sources[k] {
-        PointSource::Stereo => standing_behind_surface(&model, &seen.clouds[k], &eye, 0.1),
+        PointSource::Stereo | PointSource::StereoSubject => {
+            standing_behind_surface(&model, &seen.clouds[k], &eye, 0.1)
+        }
         PointSource::VisualHull => standing_at_median(&model, &seen.clouds[k]),
     };
     let options = ImageContourOptions::default();

@@ -18,6 +18,7 @@
 
 pub mod ncc;
 pub mod rectify;
+pub mod subject;
 pub mod triangulate;
 
 pub use ncc::{DisparityBounds, MatchOptions, match_rectified};
