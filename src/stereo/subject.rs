@@ -120,7 +120,7 @@ pub fn isolate_subject(
         .max_by_key(|&(_, c)| *c)
         .unwrap_or((0, &0));
     let floor = (count as f64 >= options.floor_fraction * points.len() as f64)
-        .then(|| low + (fullest as f64 + 0.5) * slab);
+        .then_some(low + (fullest as f64 + 0.5) * slab);
     let kept: Vec<Point3<f64>> = points
         .iter()
         .zip(&heights)
