@@ -183,6 +183,27 @@ fn fit_command_fits_and_reports_failures() {
     assert!(!err.contains("panicked"));
 }
 
+/// Runs `softcap capture ARGS`, which must succeed, and returns its output and the IoU
+/// it prints for each of the three views.
+fn capture_run(args: &[&str]) -> (String, Vec<f64>) {
+    let mut all = vec!["capture"];
+    all.extend_from_slice(args);
+    let out = softcap(&all);
+    let stdout = String::from_utf8_lossy(&out.stdout).to_string();
+    assert!(
+        out.status.success(),
+        "{stdout}{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let ious: Vec<f64> = stdout
+        .lines()
+        .filter_map(|l| l.split("with the masks ").nth(1))
+        .map(|v| v.trim().parse().unwrap())
+        .collect();
+    assert_eq!(ious.len(), 3, "{stdout}");
+    (stdout, ious)
+}
+
 #[test]
 fn capture_command_fits_a_rendered_capture_and_draws_overlays() {
     let capture = concat!(
@@ -194,8 +215,8 @@ fn capture_command_fits_a_rendered_capture_and_draws_overlays() {
         "{capture} is missing: the tests read the shared data"
     );
     let out_dir = tmp("capture");
-    let out = softcap(&[
-        "capture",
+    let out = out_dir.to_str().unwrap();
+    let (_, ious) = capture_run(&[
         capture,
         "--frames",
         "2",
@@ -203,29 +224,16 @@ fn capture_command_fits_a_rendered_capture_and_draws_overlays() {
         "1",
         "--overlays",
         "-o",
-        out_dir.to_str().unwrap(),
+        out,
     ]);
-    let stdout = String::from_utf8_lossy(&out.stdout);
-    assert!(
-        out.status.success(),
-        "{}",
-        String::from_utf8_lossy(&out.stderr)
-    );
     assert!(out_dir.join("poses/000001.json").exists());
     assert!(out_dir.join("overlays/03/000001.png").exists());
-    // Every view's silhouette agreement is printed; the fit must overlap the masks well.
-    let ious: Vec<f64> = stdout
-        .lines()
-        .filter_map(|l| l.split("with the masks ").nth(1))
-        .map(|v| v.trim().parse().unwrap())
-        .collect();
-    assert_eq!(ious.len(), 3, "{stdout}");
+    // The fit must overlap the masks well.
     assert!(ious.iter().all(|&v| v > 0.6), "{ious:?}");
 
     // As if there were no masks: stereo over the whole scene cut down to the subject,
     // contours found in the images; the masks only score the result.
-    let images = softcap(&[
-        "capture",
+    let (stdout, ious) = capture_run(&[
         capture,
         "--frames",
         "2",
@@ -233,18 +241,10 @@ fn capture_command_fits_a_rendered_capture_and_draws_overlays() {
         "1",
         "--ignore-masks",
         "-o",
-        out_dir.to_str().unwrap(),
+        out,
     ]);
-    let stdout = String::from_utf8_lossy(&images.stdout);
-    assert!(images.status.success(), "{stdout}");
     assert!(stdout.contains("snaxels on an edge"), "{stdout}");
     assert!(stdout.contains("stereo points on the subject"), "{stdout}");
-    let ious: Vec<f64> = stdout
-        .lines()
-        .filter_map(|l| l.split("with the masks ").nth(1))
-        .map(|v| v.trim().parse().unwrap())
-        .collect();
-    assert_eq!(ious.len(), 3, "{stdout}");
     assert!(ious.iter().all(|&v| v > 0.4), "{ious:?}");
 
     // A wide camera ring gives no stereo: the masks' visual hull stands in for it, and
@@ -253,8 +253,8 @@ fn capture_command_fits_a_rendered_capture_and_draws_overlays() {
         env!("CARGO_MANIFEST_DIR"),
         "/../shared/data/rendered/fox_walk_ring5"
     );
-    let ring = softcap(&[
-        "capture",
+    let fox_out = out_dir.join("fox");
+    let (stdout, ious) = capture_run(&[
         fox,
         "--model",
         "quadruped",
@@ -263,17 +263,9 @@ fn capture_command_fits_a_rendered_capture_and_draws_overlays() {
         "--keys",
         "1",
         "-o",
-        out_dir.join("fox").to_str().unwrap(),
+        fox_out.to_str().unwrap(),
     ]);
-    let stdout = String::from_utf8_lossy(&ring.stdout);
-    assert!(ring.status.success(), "{stdout}");
     assert!(stdout.contains("visual-hull points"), "{stdout}");
-    let ious: Vec<f64> = stdout
-        .lines()
-        .filter_map(|l| l.split("with the masks ").nth(1))
-        .map(|v| v.trim().parse().unwrap())
-        .collect();
-    assert_eq!(ious.len(), 3, "{stdout}");
     assert!(ious.iter().all(|&v| v > 0.6), "{ious:?}");
 
     let missing = softcap(&[
