@@ -9,10 +9,14 @@
 //! along the ray costs nothing to first order. The tests check this against central
 //! differences that re-run the search.
 //!
-//! The search treats each segment separately (its `F_s` is smooth): the ray is sampled
-//! inside the segment's bounding sphere at half its smallest metaball radius, and the best
-//! sample is refined by a safeguarded secant search on `∂F_s/∂t = ∇ₓF_s · v`. The
-//! segment whose maximum is largest gives `x*`.
+//! The search treats each segment separately (its `F_s` is smooth): `F_s` is sampled
+//! where the ray passes closest to the segment's 4 nearest metaballs (in their own
+//! metric); the slope `∂F_s/∂t = ∇ₓF_s · v` is bracketed around the best sample (or, when
+//! it cannot be, around the best of a scan at half the smallest metaball radius over the
+//! segment's bounding sphere) and the bracket refined by a safeguarded secant search. The
+//! segment whose maximum is largest gives `x*`; segments are visited in decreasing order
+//! of an upper bound on their field along the ray, and the search stops where that bound
+//! cannot beat the best maximum found (see [`Ray::peak`]).
 
 use nalgebra::{Point3, Unit, Vector3};
 
