@@ -674,7 +674,7 @@ pub fn fit(
     free: &[usize],
     options: &FitOptions,
 ) -> FitResult {
-    let mut best = fit_stages(model, frames, init, free, options);
+    let mut best = fit_stages(model, frames, init, init, free, options);
     if options.restarts == 0 || best.failure.is_some() {
         return best;
     }
@@ -695,7 +695,8 @@ pub fn fit(
             let a = start[i] + rng.random_range(-1.0..=1.0) * options.restart_spread;
             start[i] = a.clamp(lower[i], upper[i]);
         }
-        let candidate = fit_stages(model, frames, &start, free, options);
+        // The prior (if any) still holds the parameters near `init`.
+        let candidate = fit_stages(model, frames, &start, init, free, options);
         if candidate.failure.is_some() {
             continue;
         }
@@ -710,11 +711,13 @@ pub fn fit(
 /// Seed of the restarts' random moves.
 const RESTART_SEED: u64 = 0x5eed;
 
-/// One pass of [`fit`]'s stages from `init`.
+/// One pass of [`fit`]'s stages from `init`, the prior holding parameters near
+/// `reference`.
 fn fit_stages(
     model: &Model,
     frames: &[Frame],
     init: &[f64],
+    reference: &[f64],
     free: &[usize],
     options: &FitOptions,
 ) -> FitResult {
@@ -745,7 +748,7 @@ fn fit_stages(
             options.parallel,
         )
         .with_stride(stage.subsample)
-        .with_prior(init, options.prior_stiffness);
+        .with_prior(reference, options.prior_stiffness);
         let report = solver::solve(
             &mut problem,
             &mut params,
