@@ -32,6 +32,8 @@ struct SegmentSpan {
     t0: f64,
     t1: f64,
     bound: f64,
+    /// Its metaballs' closest approaches, in the search's buffer.
+    approaches: std::ops::Range<usize>,
 }
 
 /// A line of sight: origin (a camera centre) and unit direction, world frame, metres.
@@ -69,7 +71,7 @@ impl Ray {
             segment: None,
         };
         let v = *self.direction.as_ref();
-        let mut approaches = Vec::with_capacity(16);
+        let mut approaches = Vec::with_capacity(64);
         let mut reached: Vec<SegmentSpan> = Vec::with_capacity(8);
         for s in 0..posed.model().segments().len() {
             let Some((centre, radius)) = posed.segment_sphere(s) else {
@@ -86,11 +88,17 @@ impl Ray {
             if t1 <= t0 {
                 continue;
             }
-            approaches.clear();
+            let first = approaches.len();
             posed.segment_closest_approaches(s, &self.origin, &v, &mut approaches);
-            let bound: f64 = approaches.iter().map(|a| (-2.0 * a.1).exp()).sum();
+            let bound: f64 = approaches[first..].iter().map(|a| (-2.0 * a.1).exp()).sum();
             if bound > 0.0 {
-                reached.push(SegmentSpan { s, t0, t1, bound });
+                reached.push(SegmentSpan {
+                    s,
+                    t0,
+                    t1,
+                    bound,
+                    approaches: first..approaches.len(),
+                });
             }
         }
         reached.sort_by(|a, b| b.bound.total_cmp(&a.bound));
@@ -98,9 +106,8 @@ impl Ray {
             if span.bound <= best.value {
                 break;
             }
-            approaches.clear();
-            posed.segment_closest_approaches(span.s, &self.origin, &v, &mut approaches);
-            if let Some((t, value)) = self.segment_peak(posed, span, &mut approaches) {
+            let candidates = &mut approaches[span.approaches.clone()];
+            if let Some((t, value)) = self.segment_peak(posed, span, candidates) {
                 if value > best.value {
                     best = RayPeak {
                         value,
