@@ -11,11 +11,9 @@
 use std::time::Instant;
 
 use rand::{SeedableRng, rngs::StdRng};
-use softcap::field::PosedModel;
 use softcap::fit::{FitOptions, FitProblem, Frame, Residual, SequenceLayout, fit};
 use softcap::model::Model;
-use softcap::observation::PointCloud;
-use softcap::synthetic::{noisy_cloud, perturb_pose, random_pose};
+use softcap::synthetic::{PoseTrial, pose_trial};
 
 fn main() {
     let trials: u64 = std::env::args()
@@ -59,19 +57,15 @@ fn main() {
             let mut times = Vec::new();
             for seed in 0..trials {
                 let mut rng = StdRng::seed_from_u64(1000 + seed);
-                let truth = random_pose(&model, &mut rng, 0.7, 0.0);
+                let PoseTrial {
+                    truth,
+                    cloud,
+                    start,
+                } = pose_trial(&model, &mut rng, 0.7, f64::to_radians(deg), cm / 100.0);
                 let shape = model.neutral_shape();
-                let posed = PosedModel::new(&model, &truth, &shape);
-                let cloud = PointCloud::new(
-                    noisy_cloud(&posed, 4000, 0.005, 0.1, 0.1, &mut rng).0,
-                    "synthetic",
-                )
-                .unwrap();
                 let frames = [Frame {
                     observations: vec![&cloud],
                 }];
-                let start =
-                    perturb_pose(&model, &truth, &mut rng, f64::to_radians(deg), cm / 100.0);
                 let init = seq.assemble(&[start.to_params(&shape)]);
                 let t = Instant::now();
                 let result = fit(&model, &frames, &init, &free, &options);

@@ -9,11 +9,9 @@
 //! `cargo run --release --example recovery [TRIALS [DEGREES [CM]]]`
 
 use rand::{SeedableRng, rngs::StdRng};
-use softcap::field::PosedModel;
 use softcap::fit::{FitOptions, FitProblem, Frame, Residual, SequenceLayout, fit};
 use softcap::model::Model;
-use softcap::observation::PointCloud;
-use softcap::synthetic::{noisy_cloud, perturb_pose, random_pose};
+use softcap::synthetic::{PoseTrial, pose_trial};
 
 fn main() {
     let trials: u64 = std::env::args()
@@ -37,18 +35,15 @@ fn main() {
     let (mut reached, mut root_sq, mut determined_sq, mut determined_n) = (0, 0.0, 0.0, 0);
     for seed in 0..trials {
         let mut rng = StdRng::seed_from_u64(seed);
-        let truth = random_pose(&model, &mut rng, 0.7, 0.0);
+        let PoseTrial {
+            truth,
+            cloud,
+            start,
+        } = pose_trial(&model, &mut rng, 0.7, degrees.to_radians(), cm / 100.0);
         let shape = model.neutral_shape();
-        let posed = PosedModel::new(&model, &truth, &shape);
-        let cloud = PointCloud::new(
-            noisy_cloud(&posed, 4000, 0.005, 0.1, 0.1, &mut rng).0,
-            "synthetic",
-        )
-        .unwrap();
         let frames = [Frame {
             observations: vec![&cloud],
         }];
-        let start = perturb_pose(&model, &truth, &mut rng, degrees.to_radians(), cm / 100.0);
         let truth_params = seq.assemble(&[truth.to_params(&shape)]);
         let result = fit(
             &model,

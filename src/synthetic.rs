@@ -326,3 +326,37 @@ pub fn arm_sweep(model: &Model, frames: usize, flexion: f64) -> Option<Vec<Pose>
             .collect(),
     )
 }
+
+/// One synthetic pose-recovery trial, as the recovery test, the basin and accuracy
+/// evaluations and the tracking benchmark use it.
+#[derive(Debug, Clone)]
+pub struct PoseTrial {
+    pub truth: Pose,
+    /// 4,000 noisy skin points of `truth` (neutral shape): 5 mm noise, 10 % outliers in
+    /// the body's bounding box grown by 10 cm.
+    pub cloud: crate::observation::PointCloud,
+    /// `truth` perturbed by up to the trial's angle and shift.
+    pub start: Pose,
+}
+
+/// Draws a [`PoseTrial`]: a random body with every angle within `±truth_angle` (rad),
+/// its cloud, and a start up to `max_angle` (rad) per joint and `max_shift` (m) away.
+pub fn pose_trial(
+    model: &Model,
+    rng: &mut impl Rng,
+    truth_angle: f64,
+    max_angle: f64,
+    max_shift: f64,
+) -> PoseTrial {
+    let truth = random_pose(model, rng, truth_angle, 0.0);
+    let posed = PosedModel::new(model, &truth, &model.neutral_shape());
+    let (points, _) = noisy_cloud(&posed, 4000, 0.005, 0.1, 0.1, rng);
+    let cloud = crate::observation::PointCloud::new(points, "synthetic")
+        .expect("a posed model's skin sample is not empty");
+    let start = perturb_pose(model, &truth, rng, max_angle, max_shift);
+    PoseTrial {
+        truth,
+        cloud,
+        start,
+    }
+}

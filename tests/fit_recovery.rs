@@ -8,7 +8,7 @@ use softcap::field::PosedModel;
 use softcap::fit::{FitOptions, FitProblem, Frame, Residual, SequenceLayout, fit};
 use softcap::model::Model;
 use softcap::observation::PointCloud;
-use softcap::synthetic::{noisy_cloud, perturb_pose, random_pose};
+use softcap::synthetic::{PoseTrial, noisy_cloud, perturb_pose, random_pose};
 use softcap::track::{TrackOptions, track};
 
 /// A DOF counts as determined by the data when its marginal standard deviation at the
@@ -22,19 +22,19 @@ struct Outcome {
     root_error_m: f64,
 }
 
-fn pose_trial(seed: u64, max_deg: f64, max_shift: f64) -> Outcome {
+fn recover_pose(seed: u64, max_deg: f64, max_shift: f64) -> Outcome {
     let model = Model::human();
     let layout = model.layout();
     let mut rng = StdRng::seed_from_u64(seed);
-    let truth = random_pose(&model, &mut rng, 0.7, 0.0);
+    let PoseTrial {
+        truth,
+        cloud,
+        start,
+    } = softcap::synthetic::pose_trial(&model, &mut rng, 0.7, max_deg.to_radians(), max_shift);
     let shape = model.neutral_shape();
-    let posed = PosedModel::new(&model, &truth, &shape);
-    let (points, _) = noisy_cloud(&posed, 4000, 0.005, 0.1, 0.1, &mut rng);
-    let cloud = PointCloud::new(points, "synthetic").unwrap();
     let frames = [Frame {
         observations: vec![&cloud],
     }];
-    let start = perturb_pose(&model, &truth, &mut rng, max_deg.to_radians(), max_shift);
     let seq = SequenceLayout::new(&model, 1);
     let init = seq.assemble(&[start.to_params(&shape)]);
     let truth_params = seq.assemble(&[truth.to_params(&shape)]);
@@ -71,7 +71,7 @@ fn pose_is_recovered_from_noisy_points_with_outliers() {
     // 4,000 skin points, 5 mm noise, 10 % outliers, start up to 20° per joint and 5 cm
     // off. Not every start that far converges (BENCHMARKS.md: 90 % of 20 random trials
     // at this distance, 100 % at 15°); these six (fits are deterministic) all must.
-    let outcomes: Vec<Outcome> = (0..6).map(|seed| pose_trial(seed, 20.0, 0.05)).collect();
+    let outcomes: Vec<Outcome> = (0..6).map(|seed| recover_pose(seed, 20.0, 0.05)).collect();
     let reached: Vec<&Outcome> = outcomes.iter().filter(|o| o.cost_ratio <= 1.01).collect();
     assert!(
         reached.len() == outcomes.len(),
