@@ -212,13 +212,8 @@ pub fn fit_sequence_with_image_contours(
             let cameras: Vec<(&Camera, &image::RgbImage)> =
                 frame_views.iter().map(|v| (&v.1, &v.2)).collect();
             let contours = image_contours(&posed, &cameras, clouds[k].points(), options);
-            let mut frame_sets = Vec::new();
-            for (v, c) in frame_views.iter().zip(&contours) {
-                if !c.pixels.is_empty() {
-                    frame_sets.push(RaySet::contour(rays_through(&v.1, &c.pixels), &v.0)?);
-                }
-            }
-            sets.push(frame_sets);
+            let names = frame_views.iter().map(|v| (v.0.as_str(), &v.1));
+            sets.push(contour_ray_sets(names, &contours)?);
         }
         let frames: Vec<Frame> = keys
             .iter()
@@ -581,6 +576,18 @@ pub fn image_contours(
         .collect()
 }
 
+/// One contour-ray set per view `(name, camera)` with a non-empty contour.
+fn contour_ray_sets<'a>(
+    views: impl Iterator<Item = (&'a str, &'a Camera)>,
+    contours: &[ViewContour],
+) -> Result<Vec<RaySet>, PipelineError> {
+    views
+        .zip(contours)
+        .filter(|(_, c)| !c.pixels.is_empty())
+        .map(|((name, camera), c)| Ok(RaySet::contour(rays_through(camera, &c.pixels), name)?))
+        .collect()
+}
+
 /// The paper's final refinement step for one frame without masks: `rounds` times, the
 /// contours are taken from the images around the model at the current pose
 /// ([`image_contours`]) and the pose is fitted again to the stereo cloud and those
@@ -611,12 +618,7 @@ pub fn refine_with_image_contours(
     for _ in 0..rounds {
         let posed = PosedModel::new(model, &pose, shape);
         contours = image_contours(&posed, &cameras, cloud.points(), options);
-        let mut sets = Vec::new();
-        for ((name, camera, _), c) in views.iter().zip(&contours) {
-            if !c.pixels.is_empty() {
-                sets.push(RaySet::contour(rays_through(camera, &c.pixels), name)?);
-            }
-        }
+        let sets = contour_ray_sets(views.iter().map(|v| (v.0, v.1)), &contours)?;
         let mut observations: Vec<&dyn ObservationSet> = vec![cloud];
         observations.extend(sets.iter().map(|s| s as &dyn ObservationSet));
         let frames = [Frame { observations }];
