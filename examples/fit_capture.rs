@@ -117,40 +117,9 @@ fn main() -> anyhow::Result<()> {
         let (mut dist, mut count) = (0.0, 0usize);
         for (f, frame) in names.iter().zip(&result.frames) {
             let posed = PosedModel::new(&model, &frame.pose, &result.shape);
-            let loaded = capture.load_frame(f)?;
-            if let Some(masks) = &loaded.masks {
-                let views: Vec<_> = calib
-                    .names
-                    .iter()
-                    .zip(masks)
-                    .filter_map(|(name, m)| Some((calib.camera(name)?, m.width(), m.height())))
-                    .collect();
-                for (k, (mask, silhouette)) in masks
-                    .iter()
-                    .zip(model_silhouettes(&posed, &views))
-                    .enumerate()
-                {
-                    ious[k] += iou(mask, &silhouette);
-                }
-            }
+            add_ious(&posed, &capture, f, &mut ious)?;
             if let Some(h) = &holdout {
-                let loaded = h.load_frame(f)?;
-                if let Some(masks) = &loaded.masks {
-                    let hc = h.calibration();
-                    let views: Vec<_> = hc
-                        .names
-                        .iter()
-                        .zip(masks)
-                        .filter_map(|(name, m)| Some((hc.camera(name)?, m.width(), m.height())))
-                        .collect();
-                    for (k, (mask, silhouette)) in masks
-                        .iter()
-                        .zip(model_silhouettes(&posed, &views))
-                        .enumerate()
-                    {
-                        held[k] += iou(mask, &silhouette);
-                    }
-                }
+                add_ious(&posed, h, f, &mut held)?;
             }
             let gt = root.join("gt/meshes").join(format!("{f}.ply"));
             if gt.exists() {
@@ -189,6 +158,34 @@ fn main() -> anyhow::Result<()> {
                     .collect::<Vec<_>>()
                     .join(", ")
             );
+        }
+    }
+    Ok(())
+}
+
+/// Adds to `sums[k]` the IoU of `posed`'s silhouette with camera `k`'s mask of frame `f`
+/// of `capture`, for every camera with a mask.
+fn add_ious(
+    posed: &PosedModel,
+    capture: &Capture,
+    f: &str,
+    sums: &mut [f64],
+) -> anyhow::Result<()> {
+    let loaded = capture.load_frame(f)?;
+    if let Some(masks) = &loaded.masks {
+        let calib = capture.calibration();
+        let views: Vec<_> = calib
+            .names
+            .iter()
+            .zip(masks)
+            .filter_map(|(name, m)| Some((calib.camera(name)?, m.width(), m.height())))
+            .collect();
+        for (k, (mask, silhouette)) in masks
+            .iter()
+            .zip(model_silhouettes(posed, &views))
+            .enumerate()
+        {
+            sums[k] += iou(mask, &silhouette);
         }
     }
     Ok(())
