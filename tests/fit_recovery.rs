@@ -66,6 +66,29 @@ fn recover_pose(seed: u64, max_deg: f64, max_shift: f64) -> Outcome {
     }
 }
 
+/// `n` noisy skin points (neutral shape, `noise` m, `outliers` fraction in the bounding
+/// box grown by 10 cm) of the model at each of `poses`.
+fn clouds_of(
+    model: &Model,
+    poses: &[softcap::pose::Pose],
+    n: usize,
+    noise: f64,
+    outliers: f64,
+    rng: &mut StdRng,
+) -> Vec<PointCloud> {
+    poses
+        .iter()
+        .map(|p| {
+            let posed = PosedModel::new(model, p, &model.neutral_shape());
+            PointCloud::new(
+                noisy_cloud(&posed, n, noise, outliers, 0.1, rng).0,
+                "synthetic",
+            )
+            .unwrap()
+        })
+        .collect()
+}
+
 #[test]
 fn pose_is_recovered_from_noisy_points_with_outliers() {
     // 4,000 skin points, 5 mm noise, 10 % outliers, start up to 20° per joint and 5 cm
@@ -99,19 +122,9 @@ fn shape_is_recovered_by_a_multi_pose_fit() {
     let poses: Vec<_> = (0..4)
         .map(|_| random_pose(&model, &mut rng, 0.8, 0.0))
         .collect();
-    let clouds: Vec<PointCloud> = poses
-        .iter()
-        .map(|p| {
-            // 2 mm noise, no outliers: at 5 mm with 10 % outliers the noise alone moves
-            // some coefficients by 1–2 % (BENCHMARKS.md).
-            let posed = PosedModel::new(&model, p, &shape);
-            PointCloud::new(
-                noisy_cloud(&posed, 4000, 0.002, 0.0, 0.1, &mut rng).0,
-                "synthetic",
-            )
-            .unwrap()
-        })
-        .collect();
+    // 2 mm noise, no outliers: at 5 mm with 10 % outliers the noise alone moves some
+    // coefficients by 1–2 % (BENCHMARKS.md).
+    let clouds = clouds_of(&model, &poses, 4000, 0.002, 0.0, &mut rng);
     let frames: Vec<Frame> = clouds
         .iter()
         .map(|c| Frame {
@@ -182,17 +195,7 @@ fn tracking_follows_a_moving_body() {
             p
         })
         .collect();
-    let clouds: Vec<PointCloud> = poses
-        .iter()
-        .map(|p| {
-            let posed = PosedModel::new(&model, p, &shape);
-            PointCloud::new(
-                noisy_cloud(&posed, 3000, 0.005, 0.05, 0.1, &mut rng).0,
-                "synthetic",
-            )
-            .unwrap()
-        })
-        .collect();
+    let clouds = clouds_of(&model, &poses, 3000, 0.005, 0.05, &mut rng);
     let frames: Vec<Vec<&dyn softcap::observation::ObservationSet>> = clouds
         .iter()
         .map(|c| vec![c as &dyn softcap::observation::ObservationSet])
