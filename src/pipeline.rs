@@ -487,10 +487,11 @@ pub struct ViewContour {
 
 /// The body's silhouette contours in images without masks (paper §5.2): the outline of
 /// `predicted` (the model at a predicted pose) in each view `(camera, image)` is moved
-/// onto the image's edges by [`snake::refine`]. An edge is rejected when a stereo point
-/// (of `stereo`, world frame) just inside it lies farther than `depth_tolerance` from
-/// the depth the model predicts there, or when one just outside it lies at the body's
-/// depth (then the body goes on beyond the edge).
+/// onto the image's edges by [`snake::refine`]. An edge is kept only when the first
+/// stereo point (of `stereo`, world frame) found within `depth_reach` pixels inside it
+/// lies within `depth_tolerance` of the depth the model predicts there, and none just
+/// outside it does (else the body goes on beyond the edge). Snaxels whose line of sight
+/// misses the predicted skin skip the test.
 pub fn image_contours(
     predicted: &PosedModel,
     views: &[(&Camera, &image::RgbImage)],
@@ -507,22 +508,7 @@ pub fn image_contours(
         .zip(&silhouettes)
         .map(|((camera, image), silhouette)| {
             let (w, h) = (image.width() as i64, image.height() as i64);
-            // Nearest stereo depth per pixel (camera z, metres), splatted over 3 × 3.
-            let mut depth = vec![f64::INFINITY; (w * h) as usize];
-            for p in stereo {
-                let z = camera.camera_from_world(p).z;
-                let Some(px) = camera.project(p) else {
-                    continue;
-                };
-                let (x, y) = (px.x.round() as i64, px.y.round() as i64);
-                for (dx, dy) in (-1..=1).flat_map(|dx| (-1..=1).map(move |dy| (dx, dy))) {
-                    let (xx, yy) = (x + dx, y + dy);
-                    if xx >= 0 && yy >= 0 && xx < w && yy < h {
-                        let d = &mut depth[(yy * w + xx) as usize];
-                        *d = d.min(z);
-                    }
-                }
-            }
+            let depth = nearest_depths(camera, w, h, stereo);
             let depth_at = |q: &Point2<f64>| {
                 let (x, y) = (q.x.round() as i64, q.y.round() as i64);
                 (x >= 0 && y >= 0 && x < w && y < h)
@@ -574,6 +560,26 @@ pub fn image_contours(
             contour
         })
         .collect()
+}
+
+/// The nearest depth (camera z, metres) of `points` seen at each pixel of a `w × h`
+/// view, each point splatted over 3 × 3 pixels; `+inf` where none lands.
+fn nearest_depths(camera: &Camera, w: i64, h: i64, points: &[Point3<f64>]) -> Vec<f64> {
+    let mut depth = vec![f64::INFINITY; (w * h) as usize];
+    for p in points {
+        let pc = camera.camera_from_world(p);
+        let Some(px) = camera.project_camera(&pc) else {
+            continue;
+        };
+        let (x, y) = (px.x.round() as i64, px.y.round() as i64);
+        for (xx, yy) in (x - 1..=x + 1).flat_map(|xx| (y - 1..=y + 1).map(move |yy| (xx, yy))) {
+            if xx >= 0 && yy >= 0 && xx < w && yy < h {
+                let d = &mut depth[(yy * w + xx) as usize];
+                *d = d.min(pc.z);
+            }
+        }
+    }
+    depth
 }
 
 /// One contour-ray set per view `(name, camera)` with a non-empty contour.
