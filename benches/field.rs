@@ -91,11 +91,11 @@ fn track_one_frame_with_silhouettes(bencher: Bencher) {
 }
 
 fn track_frame(bencher: Bencher, threads: usize, silhouettes: bool) {
+    use softcap::fit::track::TrackOptions;
     use softcap::fit::{Frame, SequenceLayout, fit};
     use softcap::observation::ObservationSet;
     use softcap::observation::PointCloud;
     use softcap::synthetic::{noisy_cloud, perturb_pose};
-    use softcap::track::TrackOptions;
     let (model, pose, _) = setup();
     let shape = model.neutral_shape();
     let posed = PosedModel::new(&model, &pose, &shape);
@@ -190,59 +190,64 @@ fn normal_equations_silhouette_rays(bencher: Bencher) {
 }
 
 /// Tracking one frame of a real-sized capture: CesiumMan's frame 1 in front of the
-/// trinocular rig (`../shared/data/rendered/cesiumman_walk_trinocular`: ~11,900 stereo
-/// points, ~930 mask contour rays of three views), from frame 0's fitted pose, with the
-/// default tracking stages on 2 threads; without and with the silhouette rays.
+/// trinocular rig (`../shared/data/rendered/cesiumman_walk_trinocular`), its evidence
+/// (stereo bounded by the prediction, mask contour rays of three views, lines of sight)
+/// made from frame 0's reconstruction, fitted with the default tracking stages on 2
+/// threads; without and with the silhouette rays.
 #[divan::bench(args = [false, true])]
 fn track_capture_frame(bencher: Bencher, silhouettes: bool) {
     use softcap::capture::Capture;
-    use softcap::contour::ContourOptions;
-    use softcap::fit::{Frame, SequenceLayout, fit};
-    use softcap::pipeline::{CaptureObservations, fit_observed_sequence, standing_behind_surface};
+    use softcap::fit::fit_pose;
+    use softcap::fit::track::TrackOptions;
+    use softcap::pipeline::{CaptureOptions, CaptureSequence, Sequence, reconstruct};
     use softcap::skeleton::Axis;
-    use softcap::stereo::CloudOptions;
-    use softcap::track::TrackOptions;
     let root = std::path::Path::new(env!("CARGO_MANIFEST_DIR"))
         .join("../shared/data/rendered/cesiumman_walk_trinocular");
     let capture = Capture::open(&root).expect("the benchmark reads the shared data");
-    let names: Vec<String> = capture.frames()[..2].to_vec();
-    let seen = CaptureObservations::load(
+    let model = Model::human().with_up(Axis::Z);
+    let options = CaptureOptions {
+        max_frames: Some(1),
+        ..CaptureOptions::default()
+    };
+    let first = reconstruct(&capture, &model, &options, &mut |_| {}).unwrap();
+    let start = &first.frames[0].pose;
+    let sequence = CaptureSequence::new(
         &capture,
-        &names,
-        &CloudOptions::default(),
-        &ContourOptions::default(),
-        Axis::Z,
-        |_, _, _, _| {},
+        &model,
+        &CaptureOptions {
+            max_frames: Some(2),
+            ..CaptureOptions::default()
+        },
     )
     .unwrap();
-    let model = Model::human().with_up(Axis::Z);
-    let observations = seen.sets(true);
-    let eye = capture.calibration().cameras[0].centre();
-    let fitted = fit_observed_sequence(&model, &observations[..1], 1, |k| {
-        standing_behind_surface(&model, &seen.clouds[k], &eye, 0.1)
-    });
-    let sets = seen.sets(silhouettes);
-    let frames = [Frame {
-        observations: sets[1].clone(),
-    }];
+    let predicted = PosedModel::new(&model, start, &first.shape);
+    let evidence = sequence.frame(1, Some(&predicted)).unwrap();
+    let sets = if silhouettes {
+        evidence.observations.sets()
+    } else {
+        evidence.observations.without_silhouettes()
+    };
     eprintln!(
         "track_capture_frame: {} points, {} rays",
-        seen.clouds[1].points().len(),
+        evidence.observations.point_count(),
         if silhouettes {
-            seen.rays[1].iter().map(|r| r.rays().len()).sum::<usize>()
+            evidence.observations.ray_count()
         } else {
             0
         }
     );
-    let seq = SequenceLayout::new(&model, 1);
-    let init = seq.assemble(&[fitted.frames[0].pose.to_params(&fitted.shape)]);
-    let free = seq.in_every_frame(&(0..model.layout().pose_len()).collect::<Vec<_>>());
     let options = TrackOptions::default().fit;
     let pool = rayon::ThreadPoolBuilder::new()
         .num_threads(2)
         .build()
         .unwrap();
     bencher.bench_local(|| {
-        pool.install(|| divan::black_box(fit(&model, &frames, &init, &free, &options).params[0]))
+        pool.install(|| {
+            divan::black_box(
+                fit_pose(&model, &sets, start, &first.shape, None, &options)
+                    .0
+                    .translation,
+            )
+        })
     });
 }

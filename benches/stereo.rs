@@ -38,9 +38,9 @@ fn rectify_trinocular_vertical_pair(bencher: divan::Bencher) {
     bencher.bench(|| {
         RectifiedPair::new(
             ("01", "03"),
-            &calib.cameras[0],
+            calib.camera_at(0),
             (640, 400),
-            &calib.cameras[2],
+            calib.camera_at(2),
             (640, 400),
         )
     });

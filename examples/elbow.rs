@@ -15,13 +15,13 @@
 
 use nalgebra::{Point3, Vector3};
 use rand::{SeedableRng, rngs::StdRng};
-use softcap::contour::{ContourOptions, outer_contour, rays_through};
+use softcap::contour::{ContourOptions, mask_contour_rays};
 use softcap::field::PosedModel;
+use softcap::fit::track::{TrackOptions, track};
 use softcap::model::Model;
 use softcap::observation::{ObservationSet, PointCloud, RaySet};
 use softcap::pose::Pose;
 use softcap::synthetic::{arm_sweep, front_pair_observation, ring_cameras};
-use softcap::track::{TrackOptions, track};
 
 fn main() -> anyhow::Result<()> {
     let args: Vec<String> = std::env::args().skip(1).collect();
@@ -64,11 +64,8 @@ fn main() -> anyhow::Result<()> {
                 cameras
                     .iter()
                     .zip(&masks)
-                    .map(|(c, m)| {
-                        RaySet::contour(
-                            rays_through(c, &outer_contour(m, &ContourOptions::default())),
-                            "mask",
-                        )
+                    .filter_map(|(c, m)| {
+                        mask_contour_rays(c, m, &ContourOptions::default(), "mask").transpose()
                     })
                     .collect::<Result<_, _>>()?,
             );

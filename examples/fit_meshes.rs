@@ -1,105 +1,106 @@
-//! Fits the human model to scans of an animated character: point clouds sampled from
-//! posed skin meshes (one PLY per frame, world frame, metres; 4,000 points each, uniform
-//! on the surface), and reports how far the character's vertices lie from the fitted
-//! skin.
+//! The ceiling of a capture: the model fitted directly to the capture's true meshes
+//! (`gt/meshes/<frame>.ply`, sampled as clean scans of 4,000 points all round the body),
+//! with the same pipeline as `softcap capture` (initialization, tracking, global fit of
+//! shape and motion), then scored like a capture: silhouette IoU in every camera
+//! (held-out ones included), surface distance both ways, joint-centre error. What the
+//! model's shape space allows on perfect data, against which capture figures are read.
 //!
 //! ```sh
-//! cargo run --release --example fit_meshes -- ../shared/data/rendered/cesiumman_walk_trinocular/gt/meshes z [--frames N]
+//! cargo run --release --example fit_meshes -- ../shared/data/rendered/cesiumman_walk_trinocular [--frames N] [--model quadruped]
 //! ```
-//!
-//! `z` says the meshes' world is z-up. See [`softcap::pipeline::fit_sequence`] for the
-//! schedule (four key frames for the shape, then tracking).
 
 use std::path::PathBuf;
 
 use rand::{SeedableRng, rngs::StdRng};
-use softcap::field::PosedModel;
+use softcap::capture::Capture;
 use softcap::io::ply;
 use softcap::mesh::sample_triangles;
 use softcap::model::Model;
-use softcap::observation::PointCloud;
-use softcap::pipeline::{fit_sequence, skin_distances};
+use softcap::observation::{FrameObservations, PointCloud};
+use softcap::pipeline::evaluate::{JOINT_MAPS_TOML, evaluate, parse_joint_maps};
+use softcap::pipeline::{CaptureOptions, ObservedSequence, reconstruct_sequence};
 use softcap::skeleton::Axis;
 
 fn main() -> anyhow::Result<()> {
     let args: Vec<String> = std::env::args().skip(1).collect();
-    let dir = PathBuf::from(
+    let root = PathBuf::from(
         args.first()
             .map(String::as_str)
-            .unwrap_or("../shared/data/rendered/cesiumman_walk_trinocular/gt/meshes"),
+            .unwrap_or("../shared/data/rendered/cesiumman_walk_trinocular"),
     );
-    let up = if args.iter().any(|a| a == "z") {
-        Axis::Z
-    } else {
-        Axis::Y
+    let flag = |name: &str| {
+        args.iter()
+            .position(|a| a == name)
+            .and_then(|i| args.get(i + 1))
     };
-    let limit: usize = args
-        .iter()
-        .position(|a| a == "--frames")
-        .and_then(|i| args.get(i + 1))
+    let limit: usize = flag("--frames")
         .and_then(|v| v.parse().ok())
         .unwrap_or(usize::MAX);
-    let mut files: Vec<PathBuf> = std::fs::read_dir(&dir)?
-        .filter_map(|e| e.ok().map(|e| e.path()))
-        .filter(|p| p.extension().is_some_and(|x| x == "ply"))
-        .collect();
-    files.sort();
-    files.truncate(limit);
-    let meshes: Vec<_> = files
-        .iter()
-        .map(|f| ply::read_mesh(f))
-        .collect::<Result<_, _>>()?;
-    let model = Model::human().with_up(up);
+    let model = match flag("--model").map(String::as_str) {
+        Some("quadruped") => Model::quadruped(),
+        _ => Model::human(),
+    }
+    .with_up(Axis::Z);
+    let capture = Capture::open(&root)?;
+    let names: Vec<String> = capture.frames().iter().take(limit).cloned().collect();
     let mut rng = StdRng::seed_from_u64(0);
-    let clouds: Vec<PointCloud> = meshes
-        .iter()
-        .zip(&files)
-        .map(|(m, f)| {
-            PointCloud::new(
-                sample_triangles(m, 4000, &mut rng),
-                &f.display().to_string(),
-            )
-        })
-        .collect::<Result<_, _>>()?;
+    let mut frames = Vec::with_capacity(names.len());
+    for name in &names {
+        let path = root.join("gt/meshes").join(format!("{name}.ply"));
+        let mesh = ply::read_mesh(&path)?;
+        frames.push(FrameObservations {
+            points: Some(PointCloud::new(
+                sample_triangles(&mesh, 4000, &mut rng),
+                &path.display().to_string(),
+            )?),
+            ..Default::default()
+        });
+    }
+    let mut sequence = ObservedSequence::scans(frames);
+    sequence.names = names.clone();
     let t = std::time::Instant::now();
-    let result = fit_sequence(&model, &clouds, 4);
-    let elapsed = t.elapsed().as_secs_f64();
+    let result = reconstruct_sequence(&sequence, &model, &CaptureOptions::default(), &mut |_| {})?;
+    let maps = parse_joint_maps(
+        JOINT_MAPS_TOML,
+        std::path::Path::new("models/joint_maps.toml"),
+    )?;
+    let frames: Vec<(String, _)> = result
+        .frames
+        .iter()
+        .map(|f| (f.name.clone(), f.pose.clone()))
+        .collect();
+    let e = evaluate(&capture, &model, &frames, &result.shape, &maps)?;
     println!(
-        "shape (key frames {:?}): {}",
-        result.keys,
-        result
-            .shape
-            .coefficients
-            .iter()
-            .map(|c| format!("{c:.3}"))
-            .collect::<Vec<_>>()
-            .join(" ")
+        "{}: {} frames of true meshes fitted in {:.1} s",
+        root.display(),
+        names.len(),
+        t.elapsed().as_secs_f64()
     );
-    let (mut total, mut count, mut lost) = (0.0, 0usize, 0usize);
-    for (k, (frame, mesh)) in result.frames.iter().zip(&meshes).enumerate() {
-        let posed = PosedModel::new(&model, &frame.pose, &result.shape);
-        let (d, l) = skin_distances(&posed, &mesh.vertices);
-        lost += l;
-        total += d.iter().sum::<f64>();
-        count += d.len();
+    let mean = |v: &[f64]| v.iter().sum::<f64>() / v.len().max(1) as f64;
+    println!(
+        "IoU: capture views mean {:.3} ({:?}), held-out views mean {:.3} ({:?})",
+        mean(&e.iou),
+        e.iou
+            .iter()
+            .map(|v| (v * 1000.0).round() / 1000.0)
+            .collect::<Vec<_>>(),
+        mean(&e.holdout_iou),
+        e.holdout_iou
+            .iter()
+            .map(|v| (v * 1000.0).round() / 1000.0)
+            .collect::<Vec<_>>()
+    );
+    println!("{}", e.surface_summary());
+    if let (Some(mean), Some(max)) = (e.joint_mean_mm, e.joint_max_mm) {
         println!(
-            "frame {k:>3}: mean vertex distance {:.1} mm, {:.0} % of points within 2 cm, {} iterations{}",
-            d.iter().sum::<f64>() / d.len().max(1) as f64 * 1e3,
-            frame.fit.inlier_fraction[0] * 100.0,
-            frame.fit.iterations(),
-            frame
-                .fit
-                .failure
-                .as_ref()
-                .map(|f| format!(", FAILED: {f}"))
-                .unwrap_or_default()
+            "joint centres: mean {mean:.1} mm, max {max:.1} mm ({} joints)",
+            e.joints_matched
         );
     }
     println!(
-        "{} frames: mean distance of {count} vertices to the fitted skin {:.1} mm ({lost} too far to measure); {:.1} s in all",
-        result.frames.len(),
-        total / count.max(1) as f64 * 1e3,
-        elapsed
+        "shape: {}",
+        softcap::io::pose::describe_shape(&model, &result.shape)
     );
+    println!("frames flagged: {}", result.flagged().count());
     Ok(())
 }

@@ -97,20 +97,84 @@ pub struct Extrinsics {
     pub translation: Vector3<f64>,
 }
 
-/// A set of named, calibrated cameras in file order.
+/// A camera of a calibration, with its name (`"01"`, `cam_02`, …).
+#[derive(Debug, Clone, PartialEq)]
+pub struct NamedCamera {
+    pub name: String,
+    pub camera: Camera,
+}
+
+/// A set of named, calibrated cameras in file order (OpenCV conventions, metres; see
+/// [`Camera`]). Names are unique.
 #[derive(Debug, Clone, PartialEq)]
 pub struct Calibration {
-    pub names: Vec<String>,
-    pub cameras: Vec<Camera>,
+    cameras: Vec<NamedCamera>,
 }
 
 impl Calibration {
+    /// A calibration of `cameras`, in this order.
+    ///
+    /// # Panics
+    /// When two cameras share a name (the readers refuse such files).
+    pub fn new(cameras: Vec<NamedCamera>) -> Calibration {
+        for (i, c) in cameras.iter().enumerate() {
+            assert!(
+                cameras[..i].iter().all(|o| o.name != c.name),
+                "camera names are unique: `{}` twice",
+                c.name
+            );
+        }
+        Calibration { cameras }
+    }
+
+    /// Number of cameras.
+    pub fn len(&self) -> usize {
+        self.cameras.len()
+    }
+
+    pub fn is_empty(&self) -> bool {
+        self.cameras.is_empty()
+    }
+
+    /// The cameras with their names, in order.
+    pub fn iter(&self) -> std::slice::Iter<'_, NamedCamera> {
+        self.cameras.iter()
+    }
+
+    /// Every camera's name, in order.
+    pub fn names(&self) -> Vec<String> {
+        self.cameras.iter().map(|c| c.name.clone()).collect()
+    }
+
+    /// The name of camera `i`.
+    ///
+    /// # Panics
+    /// When `i` is out of range.
+    pub fn name(&self, i: usize) -> &str {
+        &self.cameras[i].name
+    }
+
+    /// Every camera, in order.
+    pub fn cameras(&self) -> impl ExactSizeIterator<Item = &Camera> + Clone {
+        self.cameras.iter().map(|c| &c.camera)
+    }
+
+    /// Camera `i`.
+    ///
+    /// # Panics
+    /// When `i` is out of range.
+    pub fn camera_at(&self, i: usize) -> &Camera {
+        &self.cameras[i].camera
+    }
+
+    /// The index of the camera called `name`.
+    pub fn index_of(&self, name: &str) -> Option<usize> {
+        self.cameras.iter().position(|c| c.name == name)
+    }
+
     /// The camera called `name`.
     pub fn camera(&self, name: &str) -> Option<&Camera> {
-        self.names
-            .iter()
-            .position(|n| n == name)
-            .map(|i| &self.cameras[i])
+        self.index_of(name).map(|i| self.camera_at(i))
     }
 }
 
@@ -520,7 +584,6 @@ pub fn read_calibration(intri: &Path, extri: &Path) -> Result<Calibration, Calib
             });
         }
     }
-    let mut names = Vec::new();
     let mut cameras = Vec::new();
     for (name, intr) in intrinsics {
         let Some((_, pose)) = extrinsics.iter().find(|(n, _)| *n == name) else {
@@ -538,10 +601,16 @@ pub fn read_calibration(intri: &Path, extri: &Path) -> Result<Calibration, Calib
                     source: Box::new(source),
                 }
             })?;
-        names.push(name);
-        cameras.push(camera);
+        if cameras.iter().any(|c: &NamedCamera| c.name == name) {
+            return Err(CalibError::BadField {
+                path: intri.to_path_buf(),
+                field: "names".into(),
+                message: format!("camera `{name}` is listed twice"),
+            });
+        }
+        cameras.push(NamedCamera { name, camera });
     }
-    Ok(Calibration { names, cameras })
+    Ok(Calibration::new(cameras))
 }
 
 fn push_matrix(out: &mut String, key: &str, rows: usize, cols: usize, data: &[f64]) {
@@ -563,8 +632,8 @@ fn push_names(out: &mut String, names: &[String]) {
 /// The text of `intri.yml` for a camera set.
 pub fn intrinsics_text(calib: &Calibration) -> String {
     let mut out = String::new();
-    push_names(&mut out, &calib.names);
-    for (name, cam) in calib.names.iter().zip(&calib.cameras) {
+    push_names(&mut out, &calib.names());
+    for NamedCamera { name, camera: cam } in calib.iter() {
         let k: Vec<f64> = cam.k().transpose().iter().copied().collect();
         push_matrix(&mut out, &format!("K_{name}"), 3, 3, &k);
         push_matrix(&mut out, &format!("dist_{name}"), 1, 5, &cam.distortion());
@@ -575,8 +644,8 @@ pub fn intrinsics_text(calib: &Calibration) -> String {
 /// The text of `extri.yml` for a camera set (both `R_` Rodrigues and `Rot_`).
 pub fn extrinsics_text(calib: &Calibration) -> String {
     let mut out = String::new();
-    push_names(&mut out, &calib.names);
-    for (name, cam) in calib.names.iter().zip(&calib.cameras) {
+    push_names(&mut out, &calib.names());
+    for NamedCamera { name, camera: cam } in calib.iter() {
         let rod = cam.rotation().scaled_axis();
         push_matrix(&mut out, &format!("R_{name}"), 3, 1, rod.as_slice());
         let rot: Vec<f64> = cam

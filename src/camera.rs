@@ -286,6 +286,28 @@ impl Camera {
     }
 }
 
+/// The point closest, in least squares, to lines `origin + t · direction` (viewing
+/// rays, world frame): the solution of `Σ (I − d dᵀ) x = Σ (I − d dᵀ) o`. `None` with
+/// fewer than two lines, or when they are parallel.
+pub fn closest_point_to_rays(rays: &[(Point3<f64>, Unit<Vector3<f64>>)]) -> Option<Point3<f64>> {
+    if rays.len() < 2 {
+        return None;
+    }
+    let mut a = Matrix3::zeros();
+    let mut b = Vector3::zeros();
+    for (origin, dir) in rays {
+        let m = Matrix3::identity() - dir.as_ref() * dir.transpose();
+        a += m;
+        b += m * origin.coords;
+    }
+    // Near-parallel lines leave `a` close to rank 2.
+    let eig = a.symmetric_eigen();
+    if eig.eigenvalues.min() < 1e-9 * eig.eigenvalues.max().max(f64::MIN_POSITIVE) {
+        return None;
+    }
+    a.try_inverse().map(|inv| Point3::from(inv * b))
+}
+
 /// Central-difference ∂(u, v)/∂X of [`Camera::project`] with step `h` metres: the
 /// checker for [`Camera::project_with_jacobian`]. `None` when a probe leaves the
 /// camera's front half-space.

@@ -128,8 +128,8 @@ impl Capture {
         let calibration = read_calibration(&root.join("intri.yml"), &root.join("extri.yml"))?;
         let mut frames: Option<Vec<String>> = None;
         let mut files = Vec::new();
-        for name in &calibration.names {
-            let dir = root.join("images").join(name);
+        for name in calibration.names() {
+            let dir = root.join("images").join(&name);
             if !dir.is_dir() {
                 return Err(CaptureError::MissingCamera {
                     path: dir,
@@ -141,19 +141,19 @@ impl Capture {
             match &frames {
                 None => frames = Some(stems),
                 Some(reference) => {
-                    let first = &calibration.names[0];
+                    let first = calibration.name(0);
                     if let Some(f) = reference.iter().find(|f| !stems.contains(f)) {
                         return Err(CaptureError::MissingFrame {
                             path: dir,
                             camera: name.clone(),
                             frame: f.clone(),
-                            reference: first.clone(),
+                            reference: first.to_string(),
                         });
                     }
                     if let Some(f) = stems.iter().find(|f| !reference.contains(f)) {
                         return Err(CaptureError::MissingFrame {
                             path: root.join("images").join(first),
-                            camera: first.clone(),
+                            camera: first.to_string(),
                             frame: f.clone(),
                             reference: name.clone(),
                         });
@@ -205,38 +205,89 @@ impl Capture {
             })
     }
 
+    /// The image file of camera `cam` (calibration index) in frame `index`.
+    fn image_path(&self, cam: usize, index: usize) -> PathBuf {
+        self.root
+            .join("images")
+            .join(self.calibration.name(cam))
+            .join(&self.files[cam][index])
+    }
+
+    /// The image size (width, height) of every camera in `frame`, in calibration order,
+    /// read from the files' headers.
+    pub fn image_sizes(&self, frame: &str) -> Result<Vec<(usize, usize)>, CaptureError> {
+        let index = self.frame_index(frame)?;
+        (0..self.calibration.len())
+            .map(|cam| {
+                let path = self.image_path(cam, index);
+                let (w, h) =
+                    image::image_dimensions(&path).map_err(|e| CaptureError::Unreadable {
+                        path: path.clone(),
+                        message: e.to_string(),
+                    })?;
+                Ok((w as usize, h as usize))
+            })
+            .collect()
+    }
+
+    /// Decodes the images of `frame` only, in calibration order.
+    pub fn load_images(&self, frame: &str) -> Result<Vec<RgbImage>, CaptureError> {
+        let index = self.frame_index(frame)?;
+        (0..self.calibration.len())
+            .map(|cam| Ok(decode(&self.image_path(cam, index))?.to_rgb8()))
+            .collect()
+    }
+
+    /// Decodes the masks of `frame` (`None` when the capture has none), in calibration
+    /// order; each must have the size of its image.
+    pub fn load_masks(&self, frame: &str) -> Result<Option<Vec<GrayImage>>, CaptureError> {
+        if !self.has_masks {
+            return Ok(None);
+        }
+        let sizes = self.image_sizes(frame)?;
+        let mut masks = Vec::with_capacity(sizes.len());
+        for (cam, (w, h)) in sizes.into_iter().enumerate() {
+            masks.push(self.mask(self.calibration.name(cam), frame, (w as u32, h as u32))?);
+        }
+        Ok(Some(masks))
+    }
+
+    /// The mask of camera `cam` in `frame`, which must be `size` (the image's).
+    fn mask(&self, cam: &str, frame: &str, size: (u32, u32)) -> Result<GrayImage, CaptureError> {
+        let path = self
+            .root
+            .join("masks")
+            .join(cam)
+            .join(format!("{frame}.png"));
+        if !path.is_file() {
+            return Err(CaptureError::MissingMask {
+                path,
+                camera: cam.to_string(),
+                frame: frame.to_string(),
+            });
+        }
+        let mask = decode(&path)?.to_luma8();
+        if mask.dimensions() != size {
+            return Err(CaptureError::ImageSize {
+                path,
+                camera: cam.to_string(),
+                expected: size,
+                got: mask.dimensions(),
+            });
+        }
+        Ok(mask)
+    }
+
     /// Decodes the images (and masks, when present) of `frame`, in calibration order.
     /// A mask must have the size of its image.
     pub fn load_frame(&self, frame: &str) -> Result<Frame, CaptureError> {
         let index = self.frame_index(frame)?;
         let mut images = Vec::with_capacity(self.files.len());
         let mut masks = self.has_masks.then(Vec::new);
-        for (cam, files) in self.calibration.names.iter().zip(&self.files) {
-            let path = self.root.join("images").join(cam).join(&files[index]);
-            let image = decode(&path)?.to_rgb8();
+        for cam in 0..self.calibration.len() {
+            let image = decode(&self.image_path(cam, index))?.to_rgb8();
             if let Some(masks) = masks.as_mut() {
-                let mpath = self
-                    .root
-                    .join("masks")
-                    .join(cam)
-                    .join(format!("{frame}.png"));
-                if !mpath.is_file() {
-                    return Err(CaptureError::MissingMask {
-                        path: mpath,
-                        camera: cam.clone(),
-                        frame: frame.to_string(),
-                    });
-                }
-                let mask = decode(&mpath)?.to_luma8();
-                if mask.dimensions() != image.dimensions() {
-                    return Err(CaptureError::ImageSize {
-                        path: mpath,
-                        camera: cam.clone(),
-                        expected: image.dimensions(),
-                        got: mask.dimensions(),
-                    });
-                }
-                masks.push(mask);
+                masks.push(self.mask(self.calibration.name(cam), frame, image.dimensions())?);
             }
             images.push(image);
         }

@@ -20,7 +20,7 @@ pub mod hull;
 pub mod snake;
 
 use crate::camera::Camera;
-use crate::observation::Ray;
+use crate::observation::{ObservationError, Ray, RaySet};
 
 /// Options of contour extraction.
 #[derive(Debug, Clone)]
@@ -159,6 +159,21 @@ pub fn background_band(mask: &GrayImage, options: &ContourOptions) -> Vec<Point2
         }
     }
     thin(pixels, options.spacing, w)
+}
+
+/// The silhouette rays of one view: the lines of sight through the outer contour of
+/// `mask` seen by `camera`, named `name` in errors; `None` when the mask is empty.
+pub fn mask_contour_rays(
+    camera: &Camera,
+    mask: &GrayImage,
+    options: &ContourOptions,
+    name: &str,
+) -> Result<Option<RaySet>, ObservationError> {
+    let pixels = outer_contour(mask, options);
+    if pixels.is_empty() {
+        return Ok(None);
+    }
+    Ok(Some(RaySet::contour(rays_through(camera, &pixels), name)?))
 }
 
 /// The lines of sight of `pixels` through `camera` (world frame).

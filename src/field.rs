@@ -151,7 +151,7 @@ impl<'m> PosedModel<'m> {
             .collect();
         let posed = skel.pose(
             &Vector3::new(params[0], params[1], params[2]),
-            &params[3..layout.pose_len()],
+            &params[crate::pose::TRANSLATION_LEN..layout.pose_len()],
             &length_of_joint,
         );
         let mut angle_terms = Vec::new();
@@ -569,9 +569,55 @@ impl<'m> PosedModel<'m> {
         None
     }
 
+    /// [`PosedModel::distance_to_skin`] of many points (in parallel), and how many were
+    /// too far from the skin to measure.
+    pub fn distances_to_skin(&self, points: &[Point3<f64>]) -> (Vec<f64>, usize) {
+        let d: Vec<f64> = points
+            .par_iter()
+            .filter_map(|p| self.distance_to_skin(p))
+            .collect();
+        let lost = points.len() - d.len();
+        (d, lost)
+    }
+
     /// Scale of segment `s`: `(w, ℓ, w)`.
     pub fn segment_scale(&self, s: usize) -> Vector3<f64> {
         self.segments[s].scale
+    }
+
+    /// World position of joint `j` (the origin of segment `j`), metres.
+    pub fn joint_position(&self, j: usize) -> Point3<f64> {
+        Point3::from(self.segments[j].origin)
+    }
+
+    /// World position of joint `j` and its derivative with respect to each parameter of
+    /// [`PosedModel::segment_columns`]`(j)`, in that order, into `jacobian`:
+    ///
+    /// * root translation: `∂p/∂t = I`;
+    /// * a rotational DOF `k` of an ancestor (axis `ω_k` through `q_k`):
+    ///   `∂p/∂θ_k = ω_k × (p − q_k)` (the joint's own DOFs turn about `p` itself: 0);
+    /// * the length of an ancestor `a` whose child `c` is on the chain: the subtree
+    ///   translates by `R_a e (e·o_c)` per unit coefficient;
+    /// * the joint's own length and width: 0 (they scale the segment about its origin).
+    pub fn joint_position_with_jacobian(
+        &self,
+        j: usize,
+        jacobian: &mut Vec<Vector3<f64>>,
+    ) -> Point3<f64> {
+        let seg = &self.segments[j];
+        let p = seg.origin;
+        jacobian.clear();
+        jacobian.resize(seg.columns.len(), Vector3::zeros());
+        for (k, column) in jacobian.iter_mut().take(3).enumerate() {
+            column[k] += 1.0;
+        }
+        for t in &self.angle_terms[seg.angle_terms.clone()] {
+            jacobian[t.slot] += t.axis.cross(&(p - t.pivot));
+        }
+        for t in &self.length_terms[seg.length_terms.clone()] {
+            jacobian[t.slot] += t.direction;
+        }
+        Point3::from(p)
     }
 }
 
@@ -660,6 +706,52 @@ mod tests {
             );
             let check = compare_jacobians(g.as_slice(), &fd, 3);
             assert!(check.max_relative_error < 1e-6, "{check:?}");
+        }
+    }
+
+    #[test]
+    fn joint_positions_match_finite_differences() {
+        let mut rng = StdRng::seed_from_u64(17);
+        for model in [Model::human(), Model::quadruped()] {
+            for trial in 0..3 {
+                let pose = if trial == 0 {
+                    random_pose(&model, &mut rng, 1.2, 0.3)
+                } else {
+                    pose_near_limits(&model, &mut rng, 2f64.to_radians())
+                };
+                let mut params = pose.to_params(&model.neutral_shape());
+                let n = model.layout().pose_len();
+                params[n..].copy_from_slice(&random_shape(&model, &mut rng));
+                let posed = PosedModel::from_params(&model, &params);
+                let cols = model.layout().len();
+                let mut jac = Vec::new();
+                for j in 0..model.segments().len() {
+                    let p = posed.joint_position_with_jacobian(j, &mut jac);
+                    assert_eq!(p, posed.joint_position(j));
+                    let mut analytic = vec![0.0; 3 * cols];
+                    for (c, d) in posed.segment_columns(j).iter().zip(&jac) {
+                        for k in 0..3 {
+                            analytic[k * cols + c] += d[k];
+                        }
+                    }
+                    let mut numeric = vec![0.0; 3 * cols];
+                    for k in 0..3 {
+                        let d = central_difference(
+                            |q| PosedModel::from_params(&model, q).joint_position(j)[k],
+                            &params,
+                            1e-6,
+                        );
+                        numeric[k * cols..(k + 1) * cols].copy_from_slice(&d);
+                    }
+                    let check = compare_jacobians(&analytic, &numeric, cols);
+                    assert!(
+                        check.max_relative_error < 1e-6,
+                        "{} joint {}: {check:?}",
+                        model.name,
+                        model.skeleton().joints()[j].name
+                    );
+                }
+            }
         }
     }
 

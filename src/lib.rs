@@ -28,4 +28,3 @@ pub mod skeleton;
 pub mod solver;
 pub mod stereo;
 pub mod synthetic;
-pub mod track;

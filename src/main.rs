@@ -17,9 +17,12 @@ struct Args {
 enum Command {
     /// Run the built-in demonstration: models, meshes, pictures, synthetic data.
     Demo(cli::demo::DemoArgs),
-    /// Shape and motion from a capture folder: stereo, silhouettes, key-frame shape fit,
-    /// tracking; poses per frame and overlays.
+    /// Shape and motion from a capture folder: initialization, tracking, global fit of
+    /// shape and motion; result.json, poses per frame and overlays.
     Capture(cli::capture::CaptureArgs),
+    /// Score a result against a capture's ground truth (gt/): IoU in every camera,
+    /// surface distance both ways, joint-centre error.
+    Evaluate(cli::evaluate::EvaluateArgs),
     /// Fit a model's pose (and optionally shape) to a point cloud.
     Fit(cli::fit::FitArgs),
     /// Work with body model files: check, mesh, picture.
@@ -36,6 +39,7 @@ fn main() -> anyhow::Result<()> {
     match args.command {
         Command::Demo(args) => cli::demo::run(args),
         Command::Capture(args) => cli::capture::run(args),
+        Command::Evaluate(args) => cli::evaluate::run(args),
         Command::Fit(args) => cli::fit::run(args),
         Command::Model(cmd) => cli::model::run(cmd),
         Command::Disparity(args) => cli::vision::disparity(args),

@@ -14,8 +14,17 @@ use nalgebra::{Point3, Vector3};
 use rayon::prelude::*;
 
 use crate::field::PosedModel;
-use crate::io::ply::TriMesh;
 use crate::primitive::LEVEL;
+
+/// A triangle mesh: vertex positions (world frame, metres) and counter-clockwise
+/// triangles (outward normals by the right-hand rule).
+#[derive(Debug, Clone, Default)]
+pub struct TriMesh {
+    pub vertices: Vec<Point3<f64>>,
+    pub triangles: Vec<[u32; 3]>,
+    /// Optional per-vertex label (for body meshes: the segment index).
+    pub labels: Option<Vec<u32>>,
+}
 
 /// Options of mesh extraction.
 #[derive(Debug, Clone)]
@@ -195,26 +204,114 @@ pub fn closest_point_on_triangle(
     a + ab * (vb * denom) + ac * (vc * denom)
 }
 
-/// Distance (m) from each point to the nearest triangle of `mesh` (exact, brute force
-/// with a bounding-sphere rejection per triangle; parallel). For scoring clouds and fits
-/// against a true surface.
+/// Distance (m) from each point to the nearest triangle of `mesh` (exact; parallel).
+/// For scoring clouds and fits against a true surface.
 pub fn distances_to_mesh(points: &[Point3<f64>], mesh: &TriMesh) -> Vec<f64> {
-    points
-        .par_iter()
-        .map(|p| {
-            let mut best = f64::MAX;
-            for t in &mesh.triangles {
-                let [a, b, c] = t.map(|i| mesh.vertices[i as usize]);
-                // Cheap rejection by the triangle's bounding sphere about a.
-                let reach = (b - a).norm().max((c - a).norm());
-                if (p - a).norm() - reach > best {
-                    continue;
+    let index = TriangleGrid::new(mesh);
+    points.par_iter().map(|p| index.distance(p)).collect()
+}
+
+/// Triangles binned into a uniform grid of cells (each triangle in every cell its
+/// bounding box touches), for nearest-triangle queries: rings of cells around the query
+/// are searched outwards until no nearer triangle can lie beyond them.
+///
+/// Hand-written: a spatial index for one query type is a few dozen lines; the geometry
+/// crates that offer one bring their own, different nalgebra.
+struct TriangleGrid<'m> {
+    mesh: &'m TriMesh,
+    origin: Vector3<f64>,
+    cell: f64,
+    dims: [usize; 3],
+    /// Triangle indices of each cell, as ranges of `entries`.
+    starts: Vec<u32>,
+    entries: Vec<u32>,
+}
+
+impl<'m> TriangleGrid<'m> {
+    fn new(mesh: &'m TriMesh) -> TriangleGrid<'m> {
+        let (mut lo, mut hi) = (
+            Vector3::repeat(f64::INFINITY),
+            Vector3::repeat(f64::NEG_INFINITY),
+        );
+        for v in &mesh.vertices {
+            lo = lo.inf(&v.coords);
+            hi = hi.sup(&v.coords);
+        }
+        let extent = (hi - lo).map(|e| e.max(1e-6));
+        // About as many cells as triangles, at most 64 per axis.
+        let volume = extent.x * extent.y * extent.z;
+        let cell = (volume / mesh.triangles.len().max(1) as f64)
+            .cbrt()
+            .max(extent.max() / 64.0)
+            .max(1e-6);
+        let dims = [0, 1, 2].map(|k| ((extent[k] / cell).ceil() as usize).max(1));
+        let cell_of = |p: &Vector3<f64>| {
+            [0, 1, 2].map(|k| (((p[k] - lo[k]) / cell).floor().max(0.0) as usize).min(dims[k] - 1))
+        };
+        let flat = |c: [usize; 3]| (c[2] * dims[1] + c[1]) * dims[0] + c[0];
+        let mut buckets: Vec<Vec<u32>> = vec![Vec::new(); dims[0] * dims[1] * dims[2]];
+        for (t, tri) in mesh.triangles.iter().enumerate() {
+            let [a, b, c] = tri.map(|i| mesh.vertices[i as usize].coords);
+            let (c0, c1) = (cell_of(&a.inf(&b).inf(&c)), cell_of(&a.sup(&b).sup(&c)));
+            for z in c0[2]..=c1[2] {
+                for y in c0[1]..=c1[1] {
+                    for x in c0[0]..=c1[0] {
+                        buckets[flat([x, y, z])].push(t as u32);
+                    }
                 }
-                best = best.min((p - closest_point_on_triangle(p, &a, &b, &c)).norm());
             }
-            best
-        })
-        .collect()
+        }
+        let mut starts = Vec::with_capacity(buckets.len() + 1);
+        let mut entries = Vec::new();
+        for b in buckets {
+            starts.push(entries.len() as u32);
+            entries.extend(b);
+        }
+        starts.push(entries.len() as u32);
+        TriangleGrid {
+            mesh,
+            origin: lo,
+            cell,
+            dims,
+            starts,
+            entries,
+        }
+    }
+
+    fn distance(&self, p: &Point3<f64>) -> f64 {
+        let [nx, ny, nz] = self.dims.map(|d| d as i64);
+        let centre: [i64; 3] =
+            [0, 1, 2].map(|k| ((p[k] - self.origin[k]) / self.cell).floor() as i64);
+        // Distance from p to the grid's box: rings nearer than that are empty.
+        let mut best = f64::INFINITY;
+        let max_ring = nx.max(ny).max(nz) + centre.iter().map(|c| c.abs()).max().unwrap_or(0) + 1;
+        for ring in 0..=max_ring {
+            // Every triangle not yet seen lies at least (ring − 1) cells away.
+            if best.is_finite() && best <= (ring as f64 - 1.0) * self.cell {
+                break;
+            }
+            for z in centre[2] - ring..=centre[2] + ring {
+                for y in centre[1] - ring..=centre[1] + ring {
+                    for x in centre[0] - ring..=centre[0] + ring {
+                        let on_shell = (x - centre[0]).abs() == ring
+                            || (y - centre[1]).abs() == ring
+                            || (z - centre[2]).abs() == ring;
+                        if !on_shell || x < 0 || y < 0 || z < 0 || x >= nx || y >= ny || z >= nz {
+                            continue;
+                        }
+                        let flat = ((z * ny + y) * nx + x) as usize;
+                        let range = self.starts[flat] as usize..self.starts[flat + 1] as usize;
+                        for &t in &self.entries[range] {
+                            let [a, b, c] = self.mesh.triangles[t as usize]
+                                .map(|i| self.mesh.vertices[i as usize]);
+                            best = best.min((p - closest_point_on_triangle(p, &a, &b, &c)).norm());
+                        }
+                    }
+                }
+            }
+        }
+        best
+    }
 }
 
 /// Signed volume enclosed by a closed triangle mesh (positive for outward normals).
@@ -307,6 +404,36 @@ mod tests {
         let expected = [0.5, 2f64.sqrt(), 2.0, 0.5f64.sqrt()];
         for (got, want) in d.iter().zip(expected) {
             assert!((got - want).abs() < 1e-12, "{got} vs {want}");
+        }
+    }
+
+    #[test]
+    fn grid_distances_equal_brute_force() {
+        use rand::{Rng, SeedableRng, rngs::StdRng};
+        let model = Model::human();
+        let posed = PosedModel::new(&model, &model.rest_pose(), &model.neutral_shape());
+        let mesh = extract(&posed, &MeshOptions { voxel: 0.02 });
+        let mut rng = StdRng::seed_from_u64(1);
+        let points: Vec<Point3<f64>> = (0..300)
+            .map(|_| {
+                Point3::new(
+                    rng.random_range(-1.5..1.5),
+                    rng.random_range(-0.5..2.5),
+                    rng.random_range(-1.5..1.5),
+                )
+            })
+            .collect();
+        let fast = distances_to_mesh(&points, &mesh);
+        for (p, d) in points.iter().zip(fast) {
+            let brute = mesh
+                .triangles
+                .iter()
+                .map(|t| {
+                    let [a, b, c] = t.map(|i| mesh.vertices[i as usize]);
+                    (p - closest_point_on_triangle(p, &a, &b, &c)).norm()
+                })
+                .fold(f64::INFINITY, f64::min);
+            assert!((d - brute).abs() < 1e-12, "{d} vs {brute}");
         }
     }
 

@@ -23,6 +23,10 @@ pub struct ParamLayout {
     n_shape: usize,
 }
 
+/// Number of root-translation parameters at the start of every frame's vector (metres);
+/// the joint angles follow.
+pub const TRANSLATION_LEN: usize = 3;
+
 /// Lower bound of a shape coefficient: a segment never shrinks below a fifth of its size.
 pub const SHAPE_MIN: f64 = 0.2;
 /// Upper bound of a shape coefficient.
@@ -38,8 +42,8 @@ impl ParamLayout {
             .iter()
             .map(|t| format!("{root_name}.{t}"))
             .collect();
-        let mut lower = vec![f64::NEG_INFINITY; 3];
-        let mut upper = vec![f64::INFINITY; 3];
+        let mut lower = vec![f64::NEG_INFINITY; TRANSLATION_LEN];
+        let mut upper = vec![f64::INFINITY; TRANSLATION_LEN];
         for (name, lo, hi) in dofs {
             names.push(name.clone());
             lower.push(*lo);
@@ -72,7 +76,7 @@ impl ParamLayout {
 
     /// Number of pose parameters (3 + number of angles); shape follows.
     pub fn pose_len(&self) -> usize {
-        3 + self.n_angles
+        TRANSLATION_LEN + self.n_angles
     }
 
     pub fn n_angles(&self) -> usize {
@@ -104,7 +108,7 @@ impl ParamLayout {
 
     /// Index of angle `k`.
     pub fn angle(&self, k: usize) -> usize {
-        3 + k
+        TRANSLATION_LEN + k
     }
 
     /// Index of the length coefficient of shape group `g`.
@@ -119,7 +123,7 @@ impl ParamLayout {
 
     /// Whether parameter `i` is an angle (radians).
     pub fn is_angle(&self, i: usize) -> bool {
-        (3..self.pose_len()).contains(&i)
+        (TRANSLATION_LEN..self.pose_len()).contains(&i)
     }
 }
 
@@ -148,7 +152,8 @@ impl Shape {
 impl Pose {
     /// Writes this pose and `shape` into a flat parameter vector.
     pub fn to_params(&self, shape: &Shape) -> Vec<f64> {
-        let mut v = Vec::with_capacity(3 + self.angles.len() + shape.coefficients.len());
+        let mut v =
+            Vec::with_capacity(TRANSLATION_LEN + self.angles.len() + shape.coefficients.len());
         v.extend(self.translation.iter());
         v.extend(&self.angles);
         v.extend(&shape.coefficients);
@@ -161,7 +166,7 @@ impl Pose {
         (
             Pose {
                 translation: Vector3::new(params[0], params[1], params[2]),
-                angles: params[3..n].to_vec(),
+                angles: params[TRANSLATION_LEN..n].to_vec(),
             },
             Shape {
                 coefficients: params[n..n + layout.shape_len()].to_vec(),

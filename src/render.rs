@@ -8,7 +8,9 @@
 use image::{Rgb, RgbImage};
 use nalgebra::{Matrix3, Point3, Vector3};
 
-use crate::io::ply::TriMesh;
+use crate::camera::Camera;
+use crate::field::PosedModel;
+use crate::mesh::TriMesh;
 
 /// An orthographic view: image axes `right`, `up` and the direction `towards` the viewer.
 #[derive(Debug, Clone, Copy)]
@@ -210,6 +212,19 @@ pub fn silhouette(
         }
     }
     img
+}
+
+/// The silhouettes (255 = body) of a posed model in several views `(camera, width,
+/// height)`: its skin is meshed once (8 mm grid) and rasterised through each camera.
+pub fn model_silhouettes(
+    posed: &PosedModel,
+    views: &[(&Camera, u32, u32)],
+) -> Vec<image::GrayImage> {
+    let skin = crate::mesh::extract(posed, &crate::mesh::MeshOptions { voxel: 0.008 });
+    views
+        .iter()
+        .map(|(camera, w, h)| silhouette(&skin, *w, *h, |p| camera.project(p)))
+        .collect()
 }
 
 /// `image` with the outline of `model` (a silhouette, 255 = body) drawn in green and,

@@ -233,3 +233,54 @@ pub fn rest_rotation_from_degrees(xyz: [f64; 3]) -> Rotation3<f64> {
     let [x, y, z] = xyz.map(f64::to_radians);
     Axis::Z.rotation(z) * Axis::Y.rotation(y) * Axis::X.rotation(x)
 }
+
+/// The angles `(θ1, θ2, θ3)` with `r = R_a1(θ1) · R_a2(θ2) · R_a3(θ3)` for three distinct
+/// axes (a Tait–Bryan sequence such as a root joint's `yxz`); `θ2` in `[−π/2, π/2]`.
+/// `None` when the axes are not distinct.
+pub fn euler_angles(axes: [Axis; 3], r: &Rotation3<f64>) -> Option<[f64; 3]> {
+    let index = |a: Axis| match a {
+        Axis::X => 0,
+        Axis::Y => 1,
+        Axis::Z => 2,
+    };
+    let (i, j, k) = (index(axes[0]), index(axes[1]), index(axes[2]));
+    if i == j || j == k || i == k {
+        return None;
+    }
+    // +1 for an even permutation of (x, y, z), −1 for an odd one.
+    let sign = if (j + 3 - i) % 3 == 1 { 1.0 } else { -1.0 };
+    let m = r.matrix();
+    let t2 = (sign * m[(i, k)]).clamp(-1.0, 1.0).asin();
+    let t1 = (-sign * m[(j, k)]).atan2(m[(k, k)]);
+    let t3 = (-sign * m[(i, j)]).atan2(m[(i, i)]);
+    Some([t1, t2, t3])
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn euler_angles_invert_every_sequence() {
+        let all = [Axis::X, Axis::Y, Axis::Z];
+        let angles = [0.7, -0.4, 2.1];
+        for a in all {
+            for b in all {
+                for c in all {
+                    let axes = [a, b, c];
+                    let r = a.rotation(angles[0]) * b.rotation(angles[1]) * c.rotation(angles[2]);
+                    match euler_angles(axes, &r) {
+                        None => assert!(a == b || b == c || a == c),
+                        Some(t) => {
+                            let back = a.rotation(t[0]) * b.rotation(t[1]) * c.rotation(t[2]);
+                            assert!((back.matrix() - r.matrix()).amax() < 1e-12, "{axes:?}");
+                            for (x, y) in t.iter().zip(angles) {
+                                assert!((x - y).abs() < 1e-12, "{axes:?} {t:?}");
+                            }
+                        }
+                    }
+                }
+            }
+        }
+    }
+}

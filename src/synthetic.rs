@@ -307,7 +307,7 @@ pub fn front_pair_observation(
 /// belly. `None` when the model lacks the left arm's angles.
 pub fn arm_sweep(model: &Model, frames: usize, flexion: f64) -> Option<Vec<Pose>> {
     let layout = model.layout();
-    let angle = |name: &str| Some(layout.index_of(name)? - 3);
+    let angle = |name: &str| Some(layout.index_of(name)? - crate::pose::TRANSLATION_LEN);
     let (out, forward, elbow) = (
         angle("l_upper_arm.z")?,
         angle("l_upper_arm.x")?,
@@ -325,6 +325,82 @@ pub fn arm_sweep(model: &Model, frames: usize, flexion: f64) -> Option<Vec<Pose>
             })
             .collect(),
     )
+}
+
+/// A smooth synthetic motion of `frames` frames at `fps`: every angle swings as
+/// `c + a sin(2π ν t + φ)` inside its limits (centre `c` drawn in the limits shrunk by
+/// the amplitude, amplitude `a` up to `max_amplitude` rad, frequency ν in 0.3–1.2 Hz,
+/// random phase), the root's unbounded rotations turn slowly (up to ±`max_amplitude`
+/// over the sequence) and the root sways by up to 5 cm. Angular speed is smooth, as
+/// the global fit's prior assumes of real motion; accelerations are those of a body
+/// that moves at walking pace.
+pub fn smooth_motion(
+    model: &Model,
+    rng: &mut impl Rng,
+    frames: usize,
+    fps: f64,
+    max_amplitude: f64,
+) -> Vec<Pose> {
+    let layout = model.layout();
+    let rest = model.rest_pose();
+    let tau = std::f64::consts::TAU;
+    struct Swing {
+        centre: f64,
+        amplitude: f64,
+        frequency: f64,
+        phase: f64,
+    }
+    let swings: Vec<Swing> = (0..layout.n_angles())
+        .map(|k| {
+            let i = layout.angle(k);
+            let (lo, hi) = (layout.lower()[i], layout.upper()[i]);
+            let frequency = rng.random_range(0.3..1.2);
+            let phase = rng.random_range(0.0..tau);
+            if !(lo.is_finite() && hi.is_finite()) {
+                return Swing {
+                    centre: rest.angles[k],
+                    amplitude: rng.random_range(0.0..=max_amplitude),
+                    frequency: frequency * 0.25,
+                    phase,
+                };
+            }
+            let amplitude = rng.random_range(0.0..=max_amplitude.min(0.45 * (hi - lo)));
+            let (clo, chi) = (lo + amplitude, hi - amplitude);
+            Swing {
+                centre: if chi > clo {
+                    rng.random_range(clo..=chi)
+                } else {
+                    0.5 * (lo + hi)
+                },
+                amplitude,
+                frequency,
+                phase,
+            }
+        })
+        .collect();
+    let sway: Vec<(f64, f64, f64)> = (0..3)
+        .map(|_| {
+            (
+                rng.random_range(0.0..0.05),
+                rng.random_range(0.2..0.8),
+                rng.random_range(0.0..tau),
+            )
+        })
+        .collect();
+    (0..frames)
+        .map(|f| {
+            let t = f as f64 / fps;
+            let mut pose = rest.clone();
+            for (a, s) in pose.angles.iter_mut().zip(&swings) {
+                *a = s.centre + s.amplitude * (tau * s.frequency * t + s.phase).sin();
+            }
+            for (k, (amp, freq, phase)) in sway.iter().enumerate() {
+                pose.translation[k] += amp * (tau * freq * t + phase).sin();
+            }
+            pose.clamp_to_limits(layout);
+            pose
+        })
+        .collect()
 }
 
 /// One synthetic pose-recovery trial, as the recovery test, the basin and accuracy

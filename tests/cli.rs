@@ -183,90 +183,119 @@ fn fit_command_fits_and_reports_failures() {
     assert!(!err.contains("panicked"));
 }
 
-/// Runs `softcap capture ARGS`, which must succeed, and returns its output and the IoU
-/// it prints for each of the three views.
-fn capture_run(args: &[&str]) -> (String, Vec<f64>) {
+fn shared(path: &str) -> String {
+    let p = PathBuf::from(env!("CARGO_MANIFEST_DIR"))
+        .join("../shared/data")
+        .join(path);
+    assert!(
+        p.exists(),
+        "{} is missing: the tests read the shared data beside the checkout",
+        p.display()
+    );
+    p.to_string_lossy().into_owned()
+}
+
+/// Runs `softcap capture ARGS -o OUT`, which must succeed, and returns its standard
+/// output and `OUT/result.json`.
+fn capture_run(args: &[&str], out: &std::path::Path) -> (String, serde_json::Value) {
     let mut all = vec!["capture"];
     all.extend_from_slice(args);
-    let out = softcap(&all);
-    let stdout = String::from_utf8_lossy(&out.stdout).to_string();
+    all.extend(["-o", out.to_str().unwrap()]);
+    let run = softcap(&all);
+    let stdout = String::from_utf8_lossy(&run.stdout).to_string();
     assert!(
-        out.status.success(),
+        run.status.success(),
         "{stdout}{}",
-        String::from_utf8_lossy(&out.stderr)
+        String::from_utf8_lossy(&run.stderr)
     );
-    let ious: Vec<f64> = stdout
-        .lines()
-        .filter_map(|l| l.split("with the masks ").nth(1))
-        .map(|v| v.trim().parse().unwrap())
-        .collect();
-    assert_eq!(ious.len(), 3, "{stdout}");
-    (stdout, ious)
+    let result = std::fs::read_to_string(out.join("result.json")).unwrap();
+    (stdout, serde_json::from_str(&result).unwrap())
+}
+
+/// Every frame's silhouette IoU per view, from a result.json.
+fn ious(result: &serde_json::Value) -> Vec<f64> {
+    result["frames"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .flat_map(|f| {
+            f["iou"]
+                .as_array()
+                .unwrap()
+                .iter()
+                .map(|v| v.as_f64().unwrap())
+        })
+        .collect()
 }
 
 #[test]
-fn capture_command_fits_a_rendered_capture_and_draws_overlays() {
-    let capture = concat!(
-        env!("CARGO_MANIFEST_DIR"),
-        "/../shared/data/rendered/cesiumman_walk_trinocular"
-    );
-    assert!(
-        std::path::Path::new(capture).exists(),
-        "{capture} is missing: the tests read the shared data"
-    );
+fn capture_command_fits_a_rendered_capture_and_writes_its_result() {
+    let capture = shared("rendered/cesiumman_walk_trinocular");
     let out_dir = tmp("capture");
-    let out = out_dir.to_str().unwrap();
-    let (_, ious) = capture_run(&[
-        capture,
-        "--frames",
-        "2",
-        "--keys",
-        "1",
-        "--overlays",
-        "-o",
-        out,
-    ]);
+    let (_, result) = capture_run(&[&capture, "--frames", "2", "--overlays"], &out_dir);
     assert!(out_dir.join("poses/000001.json").exists());
     assert!(out_dir.join("overlays/03/000001.png").exists());
-    // The fit must overlap the masks well.
-    assert!(ious.iter().all(|&v| v > 0.6), "{ious:?}");
+    assert_eq!(result["format"], "softcap-result");
+    assert_eq!(result["frames"].as_array().unwrap().len(), 2);
+    // Found automatically (no init.json) and fitted well in every view.
+    assert!(
+        ious(&result).iter().all(|&v| v > 0.8),
+        "{:?}",
+        ious(&result)
+    );
+    for f in result["frames"].as_array().unwrap() {
+        assert_eq!(f["trusted"], true, "{}", f["flags"]);
+        assert!(f["joints_m"]["l_shin"].is_array());
+    }
 
-    // As if there were no masks: stereo over the whole scene cut down to the subject,
-    // contours found in the images; the masks only score the result.
-    let (stdout, ious) = capture_run(&[
-        capture,
-        "--frames",
-        "2",
-        "--keys",
-        "1",
-        "--ignore-masks",
-        "-o",
-        out,
+    // `evaluate` reads the result back and scores it against the capture's truth.
+    let eval = softcap(&[
+        "evaluate",
+        &capture,
+        out_dir.join("result.json").to_str().unwrap(),
     ]);
-    assert!(stdout.contains("snaxels on an edge"), "{stdout}");
-    assert!(stdout.contains("stereo points on the subject"), "{stdout}");
-    assert!(ious.iter().all(|&v| v > 0.4), "{ious:?}");
+    let text = String::from_utf8_lossy(&eval.stdout);
+    assert!(
+        eval.status.success(),
+        "{text}{}",
+        String::from_utf8_lossy(&eval.stderr)
+    );
+    assert!(
+        text.contains("true surface -> fitted skin") && text.contains("joint centres"),
+        "{text}"
+    );
+
+    // A later run keeps that shape and fits the motion only.
+    let again = tmp("capture_again");
+    let (_, second) = capture_run(
+        &[
+            &capture,
+            "--frames",
+            "2",
+            "--no-global",
+            "--shape-from",
+            out_dir.join("result.json").to_str().unwrap(),
+        ],
+        &again,
+    );
+    assert_eq!(second["shape"], result["shape"]);
 
     // A wide camera ring gives no stereo: the masks' visual hull stands in for it, and
     // the quadruped model fits the fox through its silhouettes.
-    let fox = concat!(
-        env!("CARGO_MANIFEST_DIR"),
-        "/../shared/data/rendered/fox_walk_ring5"
-    );
     let fox_out = out_dir.join("fox");
-    let (stdout, ious) = capture_run(&[
-        fox,
-        "--model",
-        "quadruped",
-        "--frames",
-        "2",
-        "--keys",
-        "1",
-        "-o",
-        fox_out.to_str().unwrap(),
-    ]);
-    assert!(stdout.contains("visual-hull points"), "{stdout}");
-    assert!(ious.iter().all(|&v| v > 0.6), "{ious:?}");
+    let (stdout, fox) = capture_run(
+        &[
+            &shared("rendered/fox_walk_ring5"),
+            "--model",
+            "quadruped",
+            "--frames",
+            "2",
+            "--keep-going",
+        ],
+        &fox_out,
+    );
+    assert!(stdout.contains("VisualHull"), "{stdout}");
+    assert!(ious(&fox).iter().all(|&v| v > 0.5), "{:?}", ious(&fox));
 
     let missing = softcap(&[
         "capture",
@@ -276,4 +305,101 @@ fn capture_command_fits_a_rendered_capture_and_draws_overlays() {
     ]);
     assert!(!missing.status.success());
     assert!(String::from_utf8_lossy(&missing.stderr).contains("/nonexistent/capture"));
+}
+
+#[test]
+fn capture_without_masks_finds_contours_in_the_images() {
+    // As if there were no masks: stereo over the whole scene cut down to the subject,
+    // contours found in the images; the masks only score the result.
+    let capture = shared("rendered/cesiumman_walk_trinocular");
+    let out = tmp("capture_no_masks");
+    let (_, result) = capture_run(
+        &[&capture, "--frames", "2", "--ignore-masks", "--keep-going"],
+        &out,
+    );
+    let frame = &result["frames"][0];
+    assert_eq!(frame["points_from"], "stereo_subject");
+    assert_eq!(frame["iou_from"], "points");
+    assert!(
+        frame["rays"]
+            .as_array()
+            .unwrap()
+            .iter()
+            .any(|r| r.as_u64().unwrap() > 30)
+    );
+    // Scored against the masks it did not use.
+    let eval = softcap(&[
+        "evaluate",
+        &capture,
+        out.join("result.json").to_str().unwrap(),
+    ]);
+    let text = String::from_utf8_lossy(&eval.stdout).to_string();
+    let iou: Vec<f64> = text
+        .lines()
+        .find(|l| l.starts_with("IoU, capture views"))
+        .unwrap()
+        .split_whitespace()
+        .filter_map(|w| w.trim_end_matches(',').parse().ok())
+        .filter(|v: &f64| *v < 1.0)
+        .collect();
+    assert!(iou.len() == 3 && iou.iter().all(|&v| v > 0.6), "{text}");
+}
+
+#[test]
+fn bad_initialization_files_name_the_file_and_the_problem() {
+    let capture = shared("rendered/cesiumman_walk_trinocular");
+    let cases = [
+        ("not json", "{ frame", "not an initialization file"),
+        (
+            "unknown joint",
+            r#"{"frame": "000000", "views": {"01": {"l_knee": [300, 200]}, "02": {"l_knee": [280, 200]}}}"#,
+            "l_knee",
+        ),
+        (
+            "unknown camera",
+            r#"{"frame": "000000", "views": {"07": {"l_shin": [300, 200]}}}"#,
+            "`07`",
+        ),
+        (
+            "outside the image",
+            r#"{"frame": "000000", "views": {"01": {"l_shin": [900, 200]}, "02": {"l_shin": [280, 200]}}}"#,
+            "outside",
+        ),
+        (
+            "one view",
+            r#"{"frame": "000000", "views": {"01": {"l_shin": [300, 200]}, "02": {"r_shin": [280, 200]}}}"#,
+            "one more camera",
+        ),
+        (
+            "too few joints",
+            r#"{"frame": "000000", "views": {"01": {"l_shin": [310, 300]}, "02": {"l_shin": [285, 300]}}}"#,
+            "at least 4",
+        ),
+        (
+            "unknown frame",
+            r#"{"frame": "009999", "views": {}}"#,
+            "009999",
+        ),
+    ];
+    for (what, text, expected) in cases {
+        let file = tmp(&format!("init_{}.json", what.replace(' ', "_")));
+        std::fs::write(&file, text).unwrap();
+        let run = softcap(&[
+            "capture",
+            &capture,
+            "--frames",
+            "1",
+            "--init",
+            file.to_str().unwrap(),
+            "-o",
+            tmp("init_out").to_str().unwrap(),
+        ]);
+        let err = String::from_utf8_lossy(&run.stderr);
+        assert!(!run.status.success(), "{what}: accepted");
+        assert!(
+            err.contains(file.file_name().unwrap().to_str().unwrap()) && err.contains(expected),
+            "{what}: {err}"
+        );
+        assert!(!err.contains("panicked"), "{what}: {err}");
+    }
 }

@@ -5,11 +5,11 @@
 
 use rand::{Rng, SeedableRng, rngs::StdRng};
 use softcap::field::PosedModel;
+use softcap::fit::track::{TrackOptions, track};
 use softcap::fit::{FitOptions, FitProblem, Frame, Residual, SequenceLayout, fit};
 use softcap::model::Model;
 use softcap::observation::PointCloud;
 use softcap::synthetic::{PoseTrial, noisy_cloud, perturb_pose, random_pose};
-use softcap::track::{TrackOptions, track};
 
 /// A DOF counts as determined by the data when its marginal standard deviation at the
 /// optimum is below this (degrees).
@@ -272,7 +272,11 @@ fn a_cloud_nowhere_near_the_body_is_reported_as_a_failed_fit() {
     let free = seq.in_every_frame(&(0..model.layout().pose_len()).collect::<Vec<_>>());
     let result = fit(&model, &frames, &init, &free, &FitOptions::default());
     let why = result.failure.expect("a failed fit");
-    assert!(why.contains("0 %"), "{why}");
+    assert!(
+        matches!(why, softcap::fit::FitFailure::TooFewInliers { fraction, .. } if fraction == 0.0),
+        "{why}"
+    );
+    assert!(why.to_string().contains("0 %"), "{why}");
 }
 
 #[test]

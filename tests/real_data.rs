@@ -1,7 +1,8 @@
 //! The pipeline on material nobody here made: scans sampled from the posed skin of the
 //! CesiumMan character (glTF sample model, CC-BY 4.0, © 2017 Cesium) in
-//! `../shared/data/rendered/cesiumman_walk_trinocular/gt/meshes`. Full figures:
-//! `cargo run --release --example fit_meshes` (BENCHMARKS.md).
+//! `../shared/data/rendered/cesiumman_walk_trinocular/gt/meshes`, fitted by the same
+//! driver as `softcap capture`. Full figures: `cargo run --release --example fit_meshes`
+//! (BENCHMARKS.md).
 
 use std::path::PathBuf;
 
@@ -10,8 +11,10 @@ use softcap::field::PosedModel;
 use softcap::io::ply;
 use softcap::mesh::sample_triangles;
 use softcap::model::Model;
-use softcap::observation::PointCloud;
-use softcap::pipeline::{fit_sequence, skin_distances};
+use softcap::observation::{FrameObservations, PointCloud};
+use softcap::pipeline::evaluate::surface_distances;
+use softcap::pipeline::{CaptureOptions, ObservedSequence, reconstruct_sequence};
+use softcap::pose::{SHAPE_MAX, SHAPE_MIN};
 use softcap::skeleton::Axis;
 
 fn shared(path: &str) -> PathBuf {
@@ -26,43 +29,49 @@ fn shared(path: &str) -> PathBuf {
     p
 }
 
+fn mean(v: &[f64]) -> f64 {
+    v.iter().sum::<f64>() / v.len().max(1) as f64
+}
+
 #[test]
-fn human_model_fits_scans_of_an_animated_character() {
+fn pipeline_fits_scans_of_an_animated_character_both_ways() {
     let dir = shared("rendered/cesiumman_walk_trinocular/gt/meshes");
-    let files: Vec<PathBuf> = (0..6).map(|k| dir.join(format!("{k:06}.ply"))).collect();
-    let meshes: Vec<_> = files.iter().map(|f| ply::read_mesh(f).unwrap()).collect();
+    let meshes: Vec<_> = (0..6)
+        .map(|k| ply::read_mesh(&dir.join(format!("{k:06}.ply"))).unwrap())
+        .collect();
     let model = Model::human().with_up(Axis::Z);
     let mut rng = StdRng::seed_from_u64(0);
-    let clouds: Vec<PointCloud> = meshes
+    let frames: Vec<FrameObservations> = meshes
         .iter()
-        .map(|m| PointCloud::new(sample_triangles(m, 4000, &mut rng), "scan").unwrap())
+        .map(|m| FrameObservations {
+            points: Some(PointCloud::new(sample_triangles(m, 4000, &mut rng), "scan").unwrap()),
+            ..Default::default()
+        })
         .collect();
-    let result = fit_sequence(&model, &clouds, 2);
-    let (mut total, mut count) = (0.0, 0);
+    let sequence = ObservedSequence::scans(frames);
+    let result =
+        reconstruct_sequence(&sequence, &model, &CaptureOptions::default(), &mut |_| {}).unwrap();
+    let (mut to_skin, mut to_truth) = (Vec::new(), Vec::new());
     for (frame, mesh) in result.frames.iter().zip(&meshes) {
-        assert!(frame.fit.failure.is_none(), "{:?}", frame.fit.failure);
+        assert!(frame.trusted(), "{}: {:?}", frame.name, frame.flags);
         let posed = PosedModel::new(&model, &frame.pose, &result.shape);
-        let (d, lost) = skin_distances(&posed, &mesh.vertices);
-        assert!(
-            lost < mesh.vertices.len() / 50,
-            "{lost} vertices far from the skin"
-        );
-        total += d.iter().sum::<f64>();
-        count += d.len();
+        let (a, b) = surface_distances(&posed, mesh);
+        to_skin.extend(a);
+        to_truth.extend(b);
     }
-    let mean_mm = total / count as f64 * 1e3;
-    // The character is a cartoon (big head, thin limbs) the model only approximates:
-    // about 19 mm over the whole clip; the rest pose alone is far worse.
-    assert!(mean_mm < 25.0, "mean vertex distance {mean_mm:.1} mm");
-    let rest = PosedModel::new(
-        &model,
-        &softcap::pipeline::standing_at_median(&model, &clouds[0]),
-        &model.neutral_shape(),
-    );
-    let (d, _) = skin_distances(&rest, &meshes[0].vertices);
-    let rest_mm = d.iter().sum::<f64>() / d.len() as f64 * 1e3;
-    assert!(
-        rest_mm > 1.5 * mean_mm,
-        "rest {rest_mm:.1} mm vs fit {mean_mm:.1} mm"
-    );
+    let (to_skin, to_truth) = (mean(&to_skin) * 1e3, mean(&to_truth) * 1e3);
+    // A cartoon (large round head, thin limbs) the model only approximates; both ways,
+    // so that a skin too big or with stretched limbs cannot pass.
+    assert!(to_skin < 20.0, "true surface to skin {to_skin:.1} mm");
+    assert!(to_truth < 20.0, "skin to true surface {to_truth:.1} mm");
+    for (k, c) in result.shape.coefficients.iter().enumerate() {
+        assert!(
+            *c > SHAPE_MIN * 1.05 && *c < SHAPE_MAX * 0.95,
+            "shape coefficient {k} = {c} near its bound"
+        );
+    }
+    // The fit beats the scaled rest pose by far.
+    let rest = PosedModel::new(&model, &model.rest_pose(), &result.shape);
+    let (a, _) = surface_distances(&rest, &meshes[0]);
+    assert!(mean(&a) * 1e3 > 2.0 * to_skin);
 }

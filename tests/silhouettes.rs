@@ -6,7 +6,7 @@ use image::GrayImage;
 use nalgebra::Point3;
 use rand::{SeedableRng, rngs::StdRng};
 use softcap::camera::Camera;
-use softcap::contour::{ContourOptions, iou, outer_contour, rays_through};
+use softcap::contour::{ContourOptions, iou, mask_contour_rays, outer_contour};
 use softcap::field::PosedModel;
 use softcap::fit::{FitOptions, Frame, SequenceLayout, fit};
 use softcap::mesh::{self, MeshOptions};
@@ -44,13 +44,7 @@ fn contour_rays(cameras: &[Camera], masks: &[GrayImage]) -> Vec<RaySet> {
     cameras
         .iter()
         .zip(masks)
-        .map(|(c, m)| {
-            RaySet::contour(
-                rays_through(c, &outer_contour(m, &ContourOptions::default())),
-                "mask",
-            )
-            .unwrap()
-        })
+        .filter_map(|(c, m)| mask_contour_rays(c, m, &ContourOptions::default(), "mask").unwrap())
         .collect()
 }
 
@@ -124,12 +118,12 @@ fn fit_shape(scene: &Scene, with_silhouettes: bool) -> Outcome {
         .map(|p| p.0)
         .collect();
     let fitted = PosedModel::new(model, &pose, &shape);
-    let (mut d, _) = softcap::pipeline::skin_distances(&fitted, &skin);
+    let (mut d, _) = fitted.distances_to_skin(&skin);
     let fitted_skin: Vec<Point3<f64>> = sample_surface(&fitted, 3000, &mut rng)
         .into_iter()
         .map(|p| p.0)
         .collect();
-    d.extend(softcap::pipeline::skin_distances(&truth_posed, &fitted_skin).0);
+    d.extend(truth_posed.distances_to_skin(&fitted_skin).0);
     let fitted_mesh = mesh::extract(&fitted, &MeshOptions { voxel: 0.006 });
     let mean_iou = scene
         .cameras
@@ -198,7 +192,7 @@ fn image_contours_find_the_true_outline() {
     let posed = PosedModel::new(model, &predicted, &model.neutral_shape());
     let views: Vec<(&Camera, &image::RgbImage)> = scene.cameras.iter().zip(&images).collect();
     let contours = image_contours(&posed, &views, &stereo, &ImageContourOptions::default());
-    let predicted_masks = softcap::pipeline::model_silhouettes(
+    let predicted_masks = softcap::render::model_silhouettes(
         &posed,
         &views.iter().map(|v| (v.0, W, H)).collect::<Vec<_>>(),
     );
@@ -248,8 +242,8 @@ fn image_contours_find_the_true_outline() {
 /// silhouettes of the four views hold it.
 #[test]
 fn silhouettes_keep_the_elbow_from_sliding() {
+    use softcap::fit::track::{TrackOptions, track};
     use softcap::synthetic::arm_sweep;
-    use softcap::track::{TrackOptions, track};
     let model = Model::human();
     let cameras = ring_cameras();
     let truth = arm_sweep(&model, 12, 90.0).unwrap();

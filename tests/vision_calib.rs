@@ -5,8 +5,8 @@ use std::path::{Path, PathBuf};
 
 use nalgebra::{Matrix3, Point3, Rotation3, Vector3};
 use softcap::calib::{
-    CalibError, Calibration, extrinsics_text, intrinsics_text, read_calibration, read_intrinsics,
-    write_calibration,
+    CalibError, Calibration, NamedCamera, extrinsics_text, intrinsics_text, read_calibration,
+    read_intrinsics, write_calibration,
 };
 use softcap::camera::Camera;
 use softcap::capture::Capture;
@@ -34,8 +34,8 @@ fn reads_the_rendered_captures() {
         } else {
             &["01", "02", "03"]
         };
-        assert_eq!(calib.names, expected);
-        for cam in &calib.cameras {
+        assert_eq!(calib.names(), expected);
+        for cam in calib.cameras() {
             assert!(cam.is_distortion_free());
         }
     }
@@ -64,7 +64,7 @@ fn gt_mesh_projects_onto_the_masks() {
     let frame = capture.load_frame("000000").unwrap();
     let mesh = read_mesh(&dir.join("gt/meshes/000000.ply")).unwrap();
     let masks = frame.masks.unwrap();
-    for (cam, mask) in capture.calibration().cameras.iter().zip(&masks) {
+    for (cam, mask) in capture.calibration().cameras().zip(&masks) {
         let on_mask = mesh
             .vertices
             .iter()
@@ -124,10 +124,16 @@ fn generic_calibration() -> Calibration {
         let r = Rotation3::from_scaled_axis(Vector3::new(0.3 + f, -0.5, 0.2 / 7.0));
         cameras.push(Camera::new(k, dist, r, Vector3::new(0.1 / 3.0, -0.2 * f, 3.0)).unwrap());
     }
-    Calibration {
-        names: vec!["a".into(), "10".into(), "cam_3".into()],
-        cameras,
-    }
+    Calibration::new(
+        ["a", "10", "cam_3"]
+            .into_iter()
+            .zip(cameras)
+            .map(|(name, camera)| NamedCamera {
+                name: name.into(),
+                camera,
+            })
+            .collect(),
+    )
 }
 
 #[test]
@@ -149,7 +155,10 @@ fn write_then_read_is_exact() {
     assert!(text.starts_with("%YAML:1.0\n---\nnames:\n   - \"a\"\n"));
     assert!(extrinsics_text(&calib).contains("Rot_cam_3: !!opencv-matrix"));
     let p = Point3::new(0.1, 0.2, 0.3);
-    assert_eq!(back.cameras[1].project(&p), calib.cameras[1].project(&p));
+    assert_eq!(
+        back.camera_at(1).project(&p),
+        calib.camera_at(1).project(&p)
+    );
     let _ = std::fs::remove_dir_all(&dir);
 }
 
@@ -245,8 +254,11 @@ fn rodrigues_only_and_disagreeing_rotations() {
     let extri = write(&dir, "extri.yml", rod);
     let calib = read_calibration(&intri, &extri).unwrap();
     let expected = Rotation3::from_scaled_axis(Vector3::new(0.1, -0.2, 0.3));
-    assert!((calib.cameras[0].rotation().matrix() - expected.matrix()).amax() < 1e-15);
-    assert_eq!(calib.cameras[0].translation(), &Vector3::new(0.5, 0.0, 2.0));
+    assert!((calib.camera_at(0).rotation().matrix() - expected.matrix()).amax() < 1e-15);
+    assert_eq!(
+        calib.camera_at(0).translation(),
+        &Vector3::new(0.5, 0.0, 2.0)
+    );
     // Rot_ and R_ that disagree are an error naming the field.
     let both = format!(
         "{rod}Rot_02: !!opencv-matrix\n   rows: 3\n   cols: 3\n   dt: d\n   data: [ 0., -1., 0., 1., 0., 0., 0., 0., 1. ]\n"

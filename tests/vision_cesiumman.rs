@@ -19,7 +19,7 @@ fn capture_dir() -> PathBuf {
 fn trinocular_cloud_lies_on_the_true_surface() {
     let dir = capture_dir();
     let capture = Capture::open(&dir).unwrap();
-    assert_eq!(capture.calibration().names, ["01", "02", "03"]);
+    assert_eq!(capture.calibration().names(), ["01", "02", "03"]);
     let options = CloudOptions {
         depth_range: Some((2.0, 3.6)),
         ..CloudOptions::default()

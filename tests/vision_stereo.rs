@@ -102,7 +102,7 @@ fn mismatched_sizes_are_rejected() {
 fn rectified_pair_check_on_the_trinocular_rig() {
     let dir = data().join("rendered/cesiumman_walk_trinocular");
     let calib = read_calibration(&dir.join("intri.yml"), &dir.join("extri.yml")).unwrap();
-    let (c1, c2, c3) = (&calib.cameras[0], &calib.cameras[1], &calib.cameras[2]);
+    let (c1, c2, c3) = (calib.camera_at(0), calib.camera_at(1), calib.camera_at(2));
     // 01-02 is rectified as rendered (parallel axes, horizontal baseline)...
     let pair = RectifiedPair::from_rectified(("01", "02"), c1, c2, (640, 400)).unwrap();
     assert!((pair.baseline - 0.35).abs() < 1e-12);

@@ -182,6 +182,7 @@ class Body:
         self.joints = []  # dicts
         self.world = {}  # name -> (position, orientation)
         self.presets = {}
+        self.poses = {}  # name -> {angle name: degrees}
 
     def joint(self, name, parent, position, orientation, dofs, limits, shape, prims):
         """position / orientation: the joint frame in the world at rest."""
@@ -246,6 +247,11 @@ class Body:
             for i in range(0, len(params), 6):
                 out.append('  ' + ', '.join(f'"{p}"' for p in params[i:i + 6]) + ',')
             out.append(']')
+        for name, angles in self.poses.items():
+            out.append('')
+            out.append(f'[poses.{name}]')
+            for param, value in angles.items():
+                out.append(f'"{param}" = {value:g}')
         with open(path, 'w') as f:
             f.write('\n'.join(out) + '\n')
         print(f'{path}: {len(self.joints)} joints, {n_prims} metaballs')
@@ -331,6 +337,14 @@ def human():
         upper += [f"{side}_clavicle.y", f"{side}_clavicle.z", f"{side}_upper_arm.z", f"{side}_upper_arm.x",
                   f"{side}_upper_arm.y", f"{side}_forearm.x", f"{side}_forearm.y"]
     b.presets["upper_body"] = upper
+    # Start poses for automatic initialization (with the rest pose): a walking stride
+    # either way, and arms held out from the body.
+    stride = {"l_thigh.x": -25, "l_shin.x": 15, "r_thigh.x": 15, "r_shin.x": 30,
+              "l_upper_arm.x": 20, "r_upper_arm.x": -25, "l_forearm.x": -15, "r_forearm.x": -25}
+    b.poses["stride_left"] = stride
+    b.poses["stride_right"] = {{"l": "r", "r": "l"}[k[0]] + k[1:]: v for k, v in stride.items()}
+    b.poses["arms_out"] = {"l_upper_arm.z": 70, "r_upper_arm.z": -70, "l_forearm.x": -30,
+                           "r_forearm.x": -30}
     return b
 
 

@@ -123,10 +123,10 @@ pub fn run(args: DemoArgs) -> anyhow::Result<()> {
 /// and width 8 % off the model's) moves through five poses; a joint shape-and-pose fit
 /// on the first frame's neighbourhood, then tracking, then the errors against the truth.
 fn synthetic_fit(out: &std::path::Path, rng: &mut StdRng) -> anyhow::Result<()> {
+    use softcap::fit::track::{TrackOptions, track};
     use softcap::fit::{FitOptions, Frame, SequenceLayout, fit};
     use softcap::observation::{ObservationSet, PointCloud};
     use softcap::pose::Pose;
-    use softcap::track::{TrackOptions, track};
 
     let model = Model::human();
     let layout = model.layout();

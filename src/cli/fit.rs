@@ -64,10 +64,35 @@ pub fn run(args: FitArgs) -> anyhow::Result<()> {
     }
     let (start, shape) = match &args.init {
         Some(p) => pose_io::read_pose(p, &model)?,
-        None => (
-            softcap::pipeline::standing_at_median(&model, &cloud),
-            model.neutral_shape(),
-        ),
+        None => {
+            // Automatic initialization on the cloud alone: facings and start poses,
+            // ranked by the share of points near the skin.
+            let observations = softcap::observation::FrameObservations {
+                points: Some(cloud.clone()),
+                ..Default::default()
+            };
+            let judge = softcap::pipeline::Judge::new(Vec::new(), None, Some(&cloud), 0.02);
+            let neutral = (!args.shape).then(|| model.neutral_shape());
+            let frame = softcap::pipeline::init::InitFrame {
+                name: &args.cloud.display().to_string(),
+                observations: &observations,
+                judge: &judge,
+                seen_from: None,
+                clicks: None,
+                shape: neutral.as_ref(),
+                extra_starts: Vec::new(),
+            };
+            let found = softcap::pipeline::init::initialize(
+                &model,
+                &frame,
+                &softcap::pipeline::InitOptions {
+                    min_score: 0.0,
+                    ..Default::default()
+                },
+            )
+            .with_context(|| args.cloud.display().to_string())?;
+            (found.best.pose, found.best.shape)
+        }
     };
     let mut free: Vec<usize> = match &args.preset {
         Some(name) => model

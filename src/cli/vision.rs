@@ -161,7 +161,7 @@ pub fn stereo(args: StereoArgs) -> anyhow::Result<()> {
     let reference = args
         .reference
         .clone()
-        .or_else(|| calib.names.first().cloned())
+        .or_else(|| calib.names().into_iter().next())
         .context("the calibration has no cameras")?;
     let sizes: Vec<(usize, usize)> = frame
         .images

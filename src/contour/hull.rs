@@ -7,9 +7,9 @@
 //! Hand-written: voxel carving is a projection test per voxel, which needs no crate.
 
 use image::GrayImage;
-use nalgebra::{Matrix3, Point3, Vector3};
+use nalgebra::{Point3, Vector3};
 
-use crate::camera::Camera;
+use crate::camera::{Camera, closest_point_to_rays};
 
 /// Tunables of [`visual_hull_surface`].
 #[derive(Debug, Clone)]
@@ -48,9 +48,7 @@ fn inside(mask: &GrayImage, camera: &Camera, p: &Point3<f64>) -> bool {
 /// centroid: the centre of the body all views see. `None` with fewer than two
 /// non-empty masks or parallel lines of sight.
 pub fn masks_centre(views: &[(&Camera, &GrayImage)]) -> Option<Point3<f64>> {
-    let mut a = Matrix3::zeros();
-    let mut b = Vector3::zeros();
-    let mut used = 0;
+    let mut rays = Vec::with_capacity(views.len());
     for (camera, mask) in views {
         let (mut sx, mut sy, mut n) = (0.0, 0.0, 0usize);
         for (x, y, p) in mask.enumerate_pixels() {
@@ -63,17 +61,9 @@ pub fn masks_centre(views: &[(&Camera, &GrayImage)]) -> Option<Point3<f64>> {
         if n == 0 {
             continue;
         }
-        let (origin, dir) = camera.ray(&nalgebra::Point2::new(sx / n as f64, sy / n as f64));
-        // Σ (I − d dᵀ) x = Σ (I − d dᵀ) o.
-        let m = Matrix3::identity() - dir.as_ref() * dir.transpose();
-        a += m;
-        b += m * origin.coords;
-        used += 1;
+        rays.push(camera.ray(&nalgebra::Point2::new(sx / n as f64, sy / n as f64)));
     }
-    if used < 2 {
-        return None;
-    }
-    a.try_inverse().map(|inv| Point3::from(inv * b))
+    closest_point_to_rays(&rays)
 }
 
 /// Surface voxels (centres, world frame, metres) of the visual hull of `views`: the

@@ -6,6 +6,7 @@
 pub mod pfm;
 pub mod ply;
 pub mod pose;
+pub mod result;
 
 use std::io::Write;
 use std::path::{Path, PathBuf};

@@ -11,16 +11,7 @@ use ply_rs_bw::parser::Parser;
 use ply_rs_bw::ply::{DefaultElement, Property};
 
 use super::{IoError, write_atomic};
-
-/// A triangle mesh: vertex positions (metres) and counter-clockwise triangles
-/// (outward normals by the right-hand rule).
-#[derive(Debug, Clone, Default)]
-pub struct TriMesh {
-    pub vertices: Vec<Point3<f64>>,
-    pub triangles: Vec<[u32; 3]>,
-    /// Optional per-vertex label (for body meshes: the segment index).
-    pub labels: Option<Vec<u32>>,
-}
+use crate::mesh::TriMesh;
 
 fn scalar(p: &Property) -> Option<f64> {
     Some(match *p {

@@ -22,7 +22,7 @@ use serde::{Deserialize, Serialize};
 
 use super::{IoError, write_atomic};
 use crate::model::Model;
-use crate::pose::{Pose, Shape};
+use crate::pose::{Pose, Shape, TRANSLATION_LEN};
 
 #[derive(Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
@@ -60,15 +60,27 @@ pub fn parse_pose(text: &str, model: &Model) -> Result<(Pose, Shape), String> {
             model.up().letter()
         ));
     }
-    if file.translation_m.iter().any(|v| !v.is_finite()) {
+    let pose = pose_from_names(model, file.translation_m, &file.angles_deg)?;
+    let shape = shape_from_names(model, &file.shape)?;
+    Ok((pose, shape))
+}
+
+/// A pose of `model` from a root position (m) and angles by name (degrees; omitted
+/// angles 0). The error names the offending entry.
+pub fn pose_from_names(
+    model: &Model,
+    translation_m: [f64; 3],
+    angles_deg: &BTreeMap<String, f64>,
+) -> Result<Pose, String> {
+    if translation_m.iter().any(|v| !v.is_finite()) {
         return Err("translation_m is not finite".into());
     }
     let layout = model.layout();
     let mut pose = Pose {
-        translation: Vector3::from(file.translation_m),
+        translation: Vector3::from(translation_m),
         angles: vec![0.0; layout.n_angles()],
     };
-    for (name, value) in &file.angles_deg {
+    for (name, value) in angles_deg {
         let i = layout
             .index_of(name)
             .filter(|&i| layout.is_angle(i))
@@ -76,10 +88,19 @@ pub fn parse_pose(text: &str, model: &Model) -> Result<(Pose, Shape), String> {
         if !value.is_finite() {
             return Err(format!("angle `{name}` is not finite"));
         }
-        pose.angles[i - 3] = value.to_radians();
+        pose.angles[i - TRANSLATION_LEN] = value.to_radians();
     }
+    Ok(pose)
+}
+
+/// A shape of `model` from coefficients by name (omitted ones 1).
+pub fn shape_from_names(
+    model: &Model,
+    coefficients: &BTreeMap<String, f64>,
+) -> Result<Shape, String> {
+    let layout = model.layout();
     let mut shape = Shape::neutral(layout);
-    for (name, value) in &file.shape {
+    for (name, value) in coefficients {
         let i = layout
             .index_of(name)
             .filter(|&i| i >= layout.pose_len())
@@ -96,28 +117,47 @@ pub fn parse_pose(text: &str, model: &Model) -> Result<(Pose, Shape), String> {
         }
         shape.coefficients[i - layout.pose_len()] = *value;
     }
-    Ok((pose, shape))
+    Ok(shape)
+}
+
+/// The angles of `pose` by name, degrees, in layout order of names.
+pub fn angles_by_name(model: &Model, pose: &Pose) -> BTreeMap<String, f64> {
+    let layout = model.layout();
+    pose.angles
+        .iter()
+        .enumerate()
+        .map(|(k, a)| (layout.names()[layout.angle(k)].clone(), a.to_degrees()))
+        .collect()
+}
+
+/// `shape` as text: `pelvis.length 1.020, pelvis.width 0.970, …`.
+pub fn describe_shape(model: &Model, shape: &Shape) -> String {
+    shape_by_name(model, shape)
+        .iter()
+        .map(|(n, c)| format!("{n} {c:.3}"))
+        .collect::<Vec<_>>()
+        .join(", ")
+}
+
+/// The coefficients of `shape` by name.
+pub fn shape_by_name(model: &Model, shape: &Shape) -> BTreeMap<String, f64> {
+    let layout = model.layout();
+    shape
+        .coefficients
+        .iter()
+        .enumerate()
+        .map(|(k, c)| (layout.names()[layout.pose_len() + k].clone(), *c))
+        .collect()
 }
 
 /// Pose-file text for `model`.
 pub fn pose_to_json(model: &Model, pose: &Pose, shape: &Shape) -> String {
-    let layout = model.layout();
     let file = PoseFile {
         model: model.name.clone(),
         up: (model.up() != crate::skeleton::Axis::Y).then(|| model.up().letter().to_string()),
         translation_m: pose.translation.into(),
-        angles_deg: pose
-            .angles
-            .iter()
-            .enumerate()
-            .map(|(k, a)| (layout.names()[layout.angle(k)].clone(), a.to_degrees()))
-            .collect(),
-        shape: shape
-            .coefficients
-            .iter()
-            .enumerate()
-            .map(|(k, c)| (layout.names()[layout.pose_len() + k].clone(), *c))
-            .collect(),
+        angles_deg: angles_by_name(model, pose),
+        shape: shape_by_name(model, shape),
     };
     serde_json::to_string_pretty(&file).unwrap_or_default()
 }

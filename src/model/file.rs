@@ -17,6 +17,10 @@
 //!
 //! [presets]
 //! upper_body = ["pelvis.tx", "pelvis.ty", …]   # parameter names a preset frees
+//!
+//! [poses.stride_left]             # named poses: joint angles in degrees, the others at
+//! "l_thigh.x" = -25               # rest; automatic initialization starts from each
+//! "r_thigh.x" = 20
 //! ```
 //!
 //! Every problem is reported with the file, the line where it can be located, and the
@@ -87,6 +91,8 @@ pub enum ModelErrorKind {
     NotFinite { what: String },
     #[error("preset `{preset}` names unknown parameter `{param}`")]
     UnknownPresetParam { preset: String, param: String },
+    #[error("pose `{pose}` names `{param}`, which is not a joint angle of the model")]
+    UnknownPoseAngle { pose: String, param: String },
 }
 
 #[derive(Deserialize)]
@@ -99,6 +105,8 @@ struct FileModel {
     joints: Vec<FileJoint>,
     #[serde(default)]
     presets: BTreeMap<String, Vec<Spanned<String>>>,
+    #[serde(default)]
+    poses: BTreeMap<String, BTreeMap<Spanned<String>, Spanned<f64>>>,
 }
 
 #[derive(Deserialize)]
@@ -458,6 +466,35 @@ fn build(ctx: &Ctx, file: FileModel) -> Result<Model, ModelError> {
         presets.insert(preset.clone(), indices);
     }
 
+    let mut poses = BTreeMap::new();
+    for (pose, angles) in &file.poses {
+        let mut set = Vec::with_capacity(angles.len());
+        for (param, value) in angles {
+            let index = layout
+                .index_of(param.get_ref())
+                .filter(|&i| layout.is_angle(i));
+            let Some(i) = index else {
+                return ctx.err(
+                    Some(param.span()),
+                    ModelErrorKind::UnknownPoseAngle {
+                        pose: pose.clone(),
+                        param: param.get_ref().clone(),
+                    },
+                );
+            };
+            ctx.finite(
+                value.span(),
+                || format!("pose `{pose}`, `{}`", param.get_ref()),
+                &[*value.get_ref()],
+            )?;
+            set.push((
+                i - crate::pose::TRANSLATION_LEN,
+                value.get_ref().to_radians(),
+            ));
+        }
+        poses.insert(pose.clone(), set);
+    }
+
     Ok(Model {
         name: file.name,
         description: file.description,
@@ -466,6 +503,7 @@ fn build(ctx: &Ctx, file: FileModel) -> Result<Model, ModelError> {
         primitives,
         shape_groups,
         presets,
+        poses,
         layout,
         up: Axis::Y,
     })

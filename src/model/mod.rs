@@ -45,6 +45,8 @@ pub struct Model {
     primitives: Vec<Metaball>,
     shape_groups: Vec<String>,
     presets: BTreeMap<String, Vec<usize>>,
+    /// Named poses: (angle index, radians) pairs over the rest pose.
+    poses: BTreeMap<String, Vec<(usize, f64)>>,
     layout: ParamLayout,
     up: Axis,
 }
@@ -101,6 +103,23 @@ impl Model {
         self.presets.get(name).map(Vec::as_slice)
     }
 
+    /// Names of the poses defined by the model file (`[poses.<name>]`).
+    pub fn pose_names(&self) -> impl Iterator<Item = &str> {
+        self.poses.keys().map(String::as_str)
+    }
+
+    /// A pose defined by the model file: the rest pose with the file's angles, clamped
+    /// into the limits. Automatic initialization starts from each of them.
+    pub fn named_pose(&self, name: &str) -> Option<Pose> {
+        let angles = self.poses.get(name)?;
+        let mut pose = self.rest_pose();
+        for &(k, a) in angles {
+            pose.angles[k] = a;
+        }
+        pose.clamp_to_limits(&self.layout);
+        Some(pose)
+    }
+
     /// The rest pose: the root at its rest position, every angle zero (clamped into its
     /// limits).
     pub fn rest_pose(&self) -> Pose {
@@ -135,6 +154,30 @@ impl Model {
         m.skeleton = self.skeleton.with_root_turned(&turn);
         m.up = up;
         m
+    }
+
+    /// `pose` turned by `angle` radians about the world's up axis through `centre` (a
+    /// rigid turn of the whole body: joint angles unchanged, the root's rotation and
+    /// position turned). `None` when the root does not carry three distinct rotational
+    /// DOFs, which a turn needs.
+    pub fn turn_about_up(&self, pose: &Pose, angle: f64, centre: &Vector3<f64>) -> Option<Pose> {
+        let root = &self.skeleton.joints()[0];
+        let axes: [Axis; 3] = match root.dofs.as_slice() {
+            [a, b, c] => [a.axis, b.axis, c.axis],
+            _ => return None,
+        };
+        let k = root.first_angle;
+        let current = axes[0].rotation(pose.angles[k])
+            * axes[1].rotation(pose.angles[k + 1])
+            * axes[2].rotation(pose.angles[k + 2]);
+        let turn = self.up.rotation(angle);
+        let rest = root.rest_rotation;
+        let turned = rest.inverse() * turn * rest * current;
+        let t = crate::skeleton::euler_angles(axes, &turned)?;
+        let mut out = pose.clone();
+        out.angles[k..k + 3].copy_from_slice(&t);
+        out.translation = centre + turn * (pose.translation - centre);
+        Some(out)
     }
 
     /// Segment index by name.

@@ -7,11 +7,17 @@
 //! turns them into residuals, weights each type by Eq. 6 and solves. New types plug in
 //! by implementing [`ObservationSet`]; the solver does not change.
 
+mod joints;
+mod keypoints;
 mod rays;
+mod sight;
 
 use nalgebra::Point3;
 
+pub use joints::{JointTarget, JointTargets};
+pub use keypoints::{Keypoint, Keypoints};
 pub use rays::{Ray, RayPeak, RaySet};
+pub use sight::SightLines;
 
 use crate::field::PosedModel;
 
@@ -22,6 +28,10 @@ pub enum Target {
     Level,
     /// `F ≤ L`: the point lies outside the body (background rays); no residual otherwise.
     AtMostLevel,
+    /// The observation's value is already its residual (metres, e.g. a joint's distance
+    /// to where it was seen along one axis); the field residuals' transformations do not
+    /// apply to it.
+    Residual,
 }
 
 /// Reusable buffers of [`ObservationSet::linearize`].
@@ -60,6 +70,12 @@ pub trait ObservationSet: Sync {
     fn weight(&self, _i: usize) -> f64 {
         1.0
     }
+    /// How large a residual of this type is, relative to a field residual `F − L` of
+    /// 1 (default 1): a robust loss's scale, given for field residuals, is multiplied by
+    /// it, so that a stage's loss means the same for pixels or metres.
+    fn residual_scale(&self) -> f64 {
+        1.0
+    }
     /// The field at observation `i` (0 where the observation misses every segment).
     fn value(&self, posed: &PosedModel, i: usize) -> f64;
     /// The field and its sparse derivative at observation `i`, in `scratch`.
@@ -85,6 +101,122 @@ pub enum ObservationError {
     NoRays { source_name: String },
     #[error("{source_name}: λ = {lambda} is not in (0, 1]")]
     BadLambda { source_name: String, lambda: f64 },
+    #[error("{source_name}: no joint targets")]
+    NoJoints { source_name: String },
+    #[error("{source_name}: joint index {joint} is not in the model ({count} joints)")]
+    UnknownJoint {
+        source_name: String,
+        joint: usize,
+        count: usize,
+    },
+    #[error("{source_name}: the target of joint `{joint}` is not finite")]
+    NonFiniteJoint { source_name: String, joint: String },
+    #[error("{source_name}: camera index {camera} is not among the {count} cameras")]
+    UnknownCamera {
+        source_name: String,
+        camera: usize,
+        count: usize,
+    },
+}
+
+/// `lambda` when it is a valid Eq. 6 user weight, in (0, 1].
+fn checked_lambda(lambda: f64, kind: &str) -> Result<f64, ObservationError> {
+    if lambda > 0.0 && lambda <= 1.0 {
+        Ok(lambda)
+    } else {
+        Err(ObservationError::BadLambda {
+            source_name: kind.into(),
+            lambda,
+        })
+    }
+}
+
+/// Checks that joint `joint` of a set named `source_name` exists in `model` and that
+/// the observation's `values` are finite.
+fn check_joint(
+    model: &crate::model::Model,
+    joint: usize,
+    values: impl IntoIterator<Item = f64>,
+    source_name: &str,
+) -> Result<(), ObservationError> {
+    let joints = model.skeleton().joints();
+    let Some(j) = joints.get(joint) else {
+        return Err(ObservationError::UnknownJoint {
+            source_name: source_name.into(),
+            joint,
+            count: joints.len(),
+        });
+    };
+    if values.into_iter().all(f64::is_finite) {
+        Ok(())
+    } else {
+        Err(ObservationError::NonFiniteJoint {
+            source_name: source_name.into(),
+            joint: j.name.clone(),
+        })
+    }
+}
+
+/// The observation sets of one frame, by type: what a capture frame, a scan or a
+/// synthetic frame contributes to a fit.
+#[derive(Debug, Clone, Default)]
+pub struct FrameObservations {
+    /// 3-D points on the skin (stereo, a depth sensor, a visual hull's surface).
+    pub points: Option<PointCloud>,
+    /// Silhouette rays, one set per view.
+    pub silhouettes: Vec<RaySet>,
+    /// Lines of sight through background pixels near the silhouettes, which must miss
+    /// the body ([`RaySet::background`]), one set per view.
+    pub background: Vec<RaySet>,
+    /// Lines of sight to the points, which the body must not block.
+    pub free_space: Option<SightLines>,
+    /// 3-D joint positions (e.g. triangulated detections from a wide-baseline rig).
+    pub joints: Option<JointTargets>,
+    /// 2-D joint positions in the views (an initialization's clicks).
+    pub keypoints: Option<Keypoints>,
+}
+
+impl FrameObservations {
+    /// Every set, as the estimator takes them.
+    pub fn sets(&self) -> Vec<&dyn ObservationSet> {
+        self.collect(true)
+    }
+
+    /// The sets without the silhouette and background rays.
+    pub fn without_silhouettes(&self) -> Vec<&dyn ObservationSet> {
+        self.collect(false)
+    }
+
+    fn collect(&self, silhouettes: bool) -> Vec<&dyn ObservationSet> {
+        let mut v: Vec<&dyn ObservationSet> = Vec::new();
+        if let Some(p) = &self.points {
+            v.push(p);
+        }
+        if silhouettes {
+            v.extend(self.silhouettes.iter().map(|s| s as &dyn ObservationSet));
+            v.extend(self.background.iter().map(|s| s as &dyn ObservationSet));
+        }
+        if let Some(f) = &self.free_space {
+            v.push(f);
+        }
+        if let Some(j) = &self.joints {
+            v.push(j);
+        }
+        if let Some(k) = &self.keypoints {
+            v.push(k);
+        }
+        v
+    }
+
+    /// Number of silhouette rays over every view.
+    pub fn ray_count(&self) -> usize {
+        self.silhouettes.iter().map(|s| s.rays().len()).sum()
+    }
+
+    /// Number of 3-D points.
+    pub fn point_count(&self) -> usize {
+        self.points.as_ref().map_or(0, |p| p.points().len())
+    }
 }
 
 /// 3-D points (stereo, depth sensors) that should lie on the skin: residual
@@ -131,13 +263,7 @@ impl PointCloud {
 
     /// Sets `λ_points` of Eq. 6.
     pub fn with_lambda(mut self, lambda: f64) -> Result<PointCloud, ObservationError> {
-        if !(lambda > 0.0 && lambda <= 1.0) {
-            return Err(ObservationError::BadLambda {
-                source_name: "points".into(),
-                lambda,
-            });
-        }
-        self.lambda = lambda;
+        self.lambda = checked_lambda(lambda, "points")?;
         Ok(self)
     }
 

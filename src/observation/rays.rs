@@ -22,6 +22,7 @@ use nalgebra::{Point3, Unit, Vector3};
 
 use super::{Linearized, ObservationError, ObservationSet, Scratch, Target};
 use crate::field::PosedModel;
+use crate::primitive::LEVEL;
 
 /// Peak candidates evaluated per segment: the closest approaches to this many metaballs.
 const CANDIDATES: usize = 4;
@@ -65,42 +66,18 @@ impl Ray {
     /// term of Eq. 3 is largest there), and the search stops at the first segment whose
     /// bound cannot beat the best peak found: the result is the same as searching all.
     pub fn peak(&self, posed: &PosedModel) -> RayPeak {
+        self.peak_within(posed, f64::INFINITY)
+    }
+
+    /// [`Ray::peak`] over the part of the ray with `t ≤ reach`.
+    pub fn peak_within(&self, posed: &PosedModel, reach: f64) -> RayPeak {
         let mut best = RayPeak {
             value: 0.0,
             t: 0.0,
             segment: None,
         };
-        let v = *self.direction.as_ref();
         let mut approaches = Vec::with_capacity(64);
-        let mut reached: Vec<SegmentSpan> = Vec::with_capacity(8);
-        for s in 0..posed.model().segments().len() {
-            let Some((centre, radius)) = posed.segment_sphere(s) else {
-                continue;
-            };
-            let oc = centre - self.origin;
-            let along = oc.dot(&v);
-            let miss2 = oc.norm_squared() - along * along;
-            if miss2 >= radius * radius {
-                continue;
-            }
-            let half = (radius * radius - miss2).sqrt();
-            let (t0, t1) = ((along - half).max(0.0), along + half);
-            if t1 <= t0 {
-                continue;
-            }
-            let first = approaches.len();
-            posed.segment_closest_approaches(s, &self.origin, &v, &mut approaches);
-            let bound: f64 = approaches[first..].iter().map(|a| (-2.0 * a.1).exp()).sum();
-            if bound > 0.0 {
-                reached.push(SegmentSpan {
-                    s,
-                    t0,
-                    t1,
-                    bound,
-                    approaches: first..approaches.len(),
-                });
-            }
-        }
+        let mut reached = self.spans(posed, reach, &mut approaches);
         reached.sort_by(|a, b| b.bound.total_cmp(&a.bound));
         for span in &reached {
             if span.bound <= best.value {
@@ -118,6 +95,106 @@ impl Ray {
             }
         }
         best
+    }
+
+    /// Where the ray first enters the skin (`F = L`) before `reach`: the ray parameter
+    /// and the segment entered; `None` when it stays outside up to `reach`. Each segment
+    /// whose field can reach `L` along the ray is searched for its peak, and the rising
+    /// side before the peak bisected for the crossing.
+    pub fn entry_within(&self, posed: &PosedModel, reach: f64) -> Option<(f64, usize)> {
+        let mut approaches = Vec::with_capacity(64);
+        let mut reached = self.spans(posed, reach, &mut approaches);
+        reached.sort_by(|a, b| a.t0.total_cmp(&b.t0));
+        let mut best: Option<(f64, usize)> = None;
+        for span in &reached {
+            if span.bound <= LEVEL || best.is_some_and(|b| span.t0 >= b.0) {
+                continue;
+            }
+            let candidates = &mut approaches[span.approaches.clone()];
+            let Some((t_peak, f_peak)) = self.segment_peak(posed, span, candidates) else {
+                continue;
+            };
+            if f_peak <= LEVEL {
+                continue;
+            }
+            let f = |t: f64| posed.segment_field(span.s, &self.point(t)) - LEVEL;
+            let (mut lo, mut hi) = (span.t0, t_peak);
+            let entry = if f(lo) >= 0.0 {
+                lo
+            } else {
+                // Bisection to a micrometre, then Newton steps (kept in the bracket) to
+                // machine precision, so that the entry is a smooth function of the pose.
+                while hi - lo > 1e-6 {
+                    let mid = 0.5 * (lo + hi);
+                    if f(mid) >= 0.0 {
+                        hi = mid;
+                    } else {
+                        lo = mid;
+                    }
+                }
+                let mut t = hi;
+                for _ in 0..8 {
+                    let (v, g) = posed.segment_field_with_gradient(span.s, &self.point(t));
+                    let slope = g.dot(self.direction.as_ref());
+                    if slope <= 0.0 {
+                        break;
+                    }
+                    let next = t - (v - LEVEL) / slope;
+                    if !(next >= lo && next <= hi) || (next - t).abs() < 1e-15 {
+                        t = if next >= lo && next <= hi { next } else { t };
+                        break;
+                    }
+                    t = next;
+                }
+                t
+            };
+            if best.is_none_or(|b| entry < b.0) {
+                best = Some((entry, span.s));
+            }
+        }
+        best
+    }
+
+    /// The segments whose bounding spheres the ray crosses before `reach`, with a bound
+    /// on each segment's field along the ray; their metaballs' closest approaches are
+    /// appended to `approaches`.
+    fn spans(
+        &self,
+        posed: &PosedModel,
+        reach: f64,
+        approaches: &mut Vec<(f64, f64)>,
+    ) -> Vec<SegmentSpan> {
+        let v = *self.direction.as_ref();
+        let mut reached: Vec<SegmentSpan> = Vec::with_capacity(8);
+        for s in 0..posed.model().segments().len() {
+            let Some((centre, radius)) = posed.segment_sphere(s) else {
+                continue;
+            };
+            let oc = centre - self.origin;
+            let along = oc.dot(&v);
+            let miss2 = oc.norm_squared() - along * along;
+            if miss2 >= radius * radius {
+                continue;
+            }
+            let half = (radius * radius - miss2).sqrt();
+            let (t0, t1) = ((along - half).max(0.0), (along + half).min(reach));
+            if t1 <= t0 {
+                continue;
+            }
+            let first = approaches.len();
+            posed.segment_closest_approaches(s, &self.origin, &v, approaches);
+            let bound: f64 = approaches[first..].iter().map(|a| (-2.0 * a.1).exp()).sum();
+            if bound > 0.0 {
+                reached.push(SegmentSpan {
+                    s,
+                    t0,
+                    t1,
+                    bound,
+                    approaches: first..approaches.len(),
+                });
+            }
+        }
+        reached
     }
 
     /// The peak of `F_s` along the ray inside segment `span.s`'s bounding sphere, given
@@ -257,13 +334,7 @@ impl RaySet {
 
     /// Sets `λ` of Eq. 6.
     pub fn with_lambda(mut self, lambda: f64) -> Result<RaySet, ObservationError> {
-        if !(lambda > 0.0 && lambda <= 1.0) {
-            return Err(ObservationError::BadLambda {
-                source_name: self.kind.into(),
-                lambda,
-            });
-        }
-        self.lambda = lambda;
+        self.lambda = super::checked_lambda(lambda, self.kind)?;
         Ok(self)
     }
 

@@ -98,13 +98,11 @@ impl StereoRig {
         reference: &str,
     ) -> Result<Self, StereoError> {
         let r = calibration
-            .names
-            .iter()
-            .position(|n| n == reference)
+            .index_of(reference)
             .ok_or_else(|| StereoError::UnknownCamera {
                 camera: reference.to_string(),
             })?;
-        let pairs: Vec<(usize, usize)> = (0..calibration.names.len())
+        let pairs: Vec<(usize, usize)> = (0..calibration.len())
             .filter(|&i| i != r)
             .map(|i| (r, i))
             .collect();
@@ -117,14 +115,12 @@ impl StereoRig {
         sizes: &[(usize, usize)],
         pairs: &[(usize, usize)],
     ) -> Result<Self, StereoError> {
-        let n = calibration.names.len();
+        let n = calibration.len();
         let mut out = Vec::with_capacity(pairs.len());
         for &(l, r) in pairs {
             let name = |i: usize| {
-                calibration
-                    .names
-                    .get(i)
-                    .cloned()
+                (i < n)
+                    .then(|| calibration.name(i).to_string())
                     .ok_or_else(|| StereoError::UnknownCamera {
                         camera: format!("#{i} (the calibration has {n})"),
                     })
@@ -138,9 +134,9 @@ impl StereoRig {
             };
             let rect = RectifiedPair::new(
                 (&ln, &rn),
-                &calibration.cameras[l],
+                calibration.camera_at(l),
                 size(l)?,
-                &calibration.cameras[r],
+                calibration.camera_at(r),
                 size(r)?,
             )?;
             out.push((l, r, rect));
@@ -185,8 +181,8 @@ impl StereoRig {
         }
         for ((name, img), &expected) in self
             .calibration
-            .names
-            .iter()
+            .names()
+            .into_iter()
             .zip(&frame.images)
             .zip(&self.sizes)
         {
@@ -211,7 +207,7 @@ impl StereoRig {
                     message: format!(
                         "{} images for a rig of {} cameras",
                         greys.len(),
-                        self.calibration.names.len()
+                        self.calibration.len()
                     ),
                 });
             };
@@ -302,8 +298,8 @@ impl StereoRig {
                 }
             }
             reports.push(PairReport {
-                left: self.calibration.names[*l].clone(),
-                right: self.calibration.names[*r].clone(),
+                left: self.calibration.name(*l).to_string(),
+                right: self.calibration.name(*r).to_string(),
                 matched,
                 kept: 0,
             });
@@ -317,7 +313,7 @@ impl StereoRig {
             .map(|((l, _, _), cands)| {
                 let img = frame.images.get(*l)?;
                 let (w, h) = (img.width() as usize, img.height() as usize);
-                let cam = &self.calibration.cameras[*l];
+                let cam = self.calibration.camera_at(*l);
                 let mut map = vec![f32::NAN; w * h];
                 for (src, p) in cands {
                     let (x, y) = (src.x.round(), src.y.round());
@@ -330,7 +326,7 @@ impl StereoRig {
             .collect();
         for (a, cands) in per_pair.iter().enumerate() {
             let la = self.pairs[a].0;
-            let cam = &self.calibration.cameras[la];
+            let cam = self.calibration.camera_at(la);
             for (src, p) in cands {
                 if let Some(tol) = options.pair_agreement {
                     let z = cam.camera_from_world(p).z;
@@ -372,7 +368,7 @@ impl StereoRig {
     /// Whether every camera that sees `p` inside its image sees it within `slack` pixels
     /// of its mask.
     fn in_hull(&self, p: &Point3<f64>, masks: &[GrayImage], slack: usize) -> bool {
-        for (cam, mask) in self.calibration.cameras.iter().zip(masks) {
+        for (cam, mask) in self.calibration.cameras().zip(masks) {
             let Some(px) = cam.project(p) else {
                 return false;
             };
@@ -433,11 +429,10 @@ pub fn frame_cloud(
         .iter()
         .map(|i| (i.width() as usize, i.height() as usize))
         .collect();
-    let reference = calibration
-        .names
-        .first()
-        .ok_or_else(|| StereoError::UnknownCamera {
+    if calibration.is_empty() {
+        return Err(StereoError::UnknownCamera {
             camera: "(the calibration has no cameras)".into(),
-        })?;
-    StereoRig::reference_pairs(calibration, &sizes, reference)?.cloud(frame, options)
+        });
+    }
+    StereoRig::reference_pairs(calibration, &sizes, calibration.name(0))?.cloud(frame, options)
 }

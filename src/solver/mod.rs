@@ -6,7 +6,7 @@
 //! the sparsity of its Jacobian rows). Each iteration solves
 //!
 //! ```text
-//! (H + μ · diag(H)) δ = −g          Marquardt scaling, dense Cholesky (nalgebra)
+//! (H + μ · diag(H)) δ = −g          Marquardt scaling
 //! ```
 //!
 //! over the free parameters that are not held by an active bound (a parameter sitting on
@@ -14,17 +14,84 @@
 //! `[lower, upper]` (joint limits), and accepts the step when the cost decreases. The
 //! damping follows Nielsen's rule on the gain ratio `ρ = actual / predicted decrease`.
 //!
+//! The normal matrix comes in the storage the problem chooses ([`NormalMatrix`]): dense
+//! (nalgebra's Cholesky) for small problems, or [`BlockArrow`] for fits over many frames
+//! that share a few parameters, whose normal equations are block-banded with a dense
+//! border and are solved by block elimination in time linear in the frame count.
+//!
 //! Hand-written because no maintained crate offers weights, box constraints and
-//! problem-assembled normal equations together (see DEPENDENCIES.md); the linear algebra
-//! is nalgebra's. Deterministic: same input, same output.
+//! problem-assembled normal equations together; the linear algebra is nalgebra's.
+//! Deterministic: same input, same output.
+
+mod block;
+
+pub use block::{BlockArrow, StructureError};
 
 use nalgebra::{DMatrix, DVector};
 
+/// A symmetric positive semi-definite normal matrix `H = JᵀJ` in some storage.
+pub trait NormalMatrix {
+    /// Number of rows (and columns).
+    fn dim(&self) -> usize;
+    /// The diagonal `H_kk`.
+    fn diagonal_entries(&self) -> Vec<f64>;
+    /// `H x`.
+    fn mul_vector(&self, x: &DVector<f64>) -> DVector<f64>;
+    /// Solves `(H + diag(damping)) x = rhs` over the positions `k` with `open[k]`,
+    /// holding the others at zero (they come back as zeros); `None` when the damped
+    /// system is not positive definite.
+    fn solve_damped(
+        &self,
+        open: &[bool],
+        damping: &[f64],
+        rhs: &DVector<f64>,
+    ) -> Option<DVector<f64>>;
+}
+
+impl NormalMatrix for DMatrix<f64> {
+    fn dim(&self) -> usize {
+        self.nrows()
+    }
+
+    fn diagonal_entries(&self) -> Vec<f64> {
+        self.diagonal().iter().copied().collect()
+    }
+
+    fn mul_vector(&self, x: &DVector<f64>) -> DVector<f64> {
+        self * x
+    }
+
+    fn solve_damped(
+        &self,
+        open: &[bool],
+        damping: &[f64],
+        rhs: &DVector<f64>,
+    ) -> Option<DVector<f64>> {
+        let idx: Vec<usize> = (0..self.nrows()).filter(|&k| open[k]).collect();
+        let m = idx.len();
+        let mut a = DMatrix::zeros(m, m);
+        let mut b = DVector::zeros(m);
+        for (r, &kr) in idx.iter().enumerate() {
+            for (c, &kc) in idx.iter().enumerate() {
+                a[(r, c)] = self[(kr, kc)];
+            }
+            a[(r, r)] += damping[kr];
+            b[r] = rhs[kr];
+        }
+        let x = a.cholesky()?.solve(&b);
+        let mut out = DVector::zeros(self.nrows());
+        for (r, &k) in idx.iter().enumerate() {
+            out[k] = x[r];
+        }
+        Some(out)
+    }
+}
+
 /// Gauss–Newton normal equations over the free parameters, in the order given.
 #[derive(Debug, Clone)]
-pub struct NormalEquations {
-    /// `JᵀJ` (symmetric, full).
-    pub hessian: DMatrix<f64>,
+pub struct NormalEquations<M = DMatrix<f64>> {
+    /// `JᵀJ` (symmetric).
+    pub hessian: M,
     /// `Jᵀr`.
     pub gradient: DVector<f64>,
     /// `½ Σ rᵢ²` at the evaluation point.
@@ -33,9 +100,12 @@ pub struct NormalEquations {
 
 /// A nonlinear least-squares problem.
 pub trait Problem {
+    /// The storage of its normal matrix.
+    type Matrix: NormalMatrix;
     /// Normal equations (and the cost `½ Σ rᵢ²`) at `params`, the full parameter vector,
     /// restricted to the parameters `free` (indices into `params`, in this order).
-    fn normal_equations(&mut self, params: &[f64], free: &[usize]) -> NormalEquations;
+    fn normal_equations(&mut self, params: &[f64], free: &[usize])
+    -> NormalEquations<Self::Matrix>;
 }
 
 /// The damping never falls below this: with Marquardt scaling, smaller values change
@@ -127,8 +197,8 @@ pub struct Report {
 
 /// Minimises `problem` over the parameters `free` of `params`, in place, keeping each
 /// within `[lower[i], upper[i]]` (use ±∞ for unbounded).
-pub fn solve(
-    problem: &mut impl Problem,
+pub fn solve<P: Problem>(
+    problem: &mut P,
     params: &mut [f64],
     free: &[usize],
     lower: &[f64],
@@ -183,13 +253,15 @@ pub fn solve(
         let mut fixed = DVector::<f64>::zeros(free.len());
         let mut clamped = active.clone();
         let mut step = None;
+        let diagonal = ne.hessian.diagonal_entries();
         for _ in 0..4 {
-            let open: Vec<usize> = (0..free.len()).filter(|&k| !clamped[k]).collect();
-            let Some(s) = damped_step(&ne, &open, &fixed, mu, options.min_diagonal) else {
+            let open: Vec<bool> = clamped.iter().map(|c| !c).collect();
+            let Some(s) = damped_step(&ne, &diagonal, &open, &fixed, mu, options.min_diagonal)
+            else {
                 break;
             };
             let mut crossed = false;
-            for &k in &open {
+            for k in (0..free.len()).filter(|&k| open[k]) {
                 let i = free[k];
                 let target = params[i] + s[k];
                 if target < lower[i] || target > upper[i] {
@@ -221,7 +293,8 @@ pub fn solve(
             trial[i] = (params[i] + step[k]).clamp(lower[i], upper[i]);
             taken[k] = trial[i] - params[i];
         }
-        let predicted = -(taken.dot(&ne.gradient) + 0.5 * taken.dot(&(&ne.hessian * &taken)));
+        let predicted =
+            -(taken.dot(&ne.gradient) + 0.5 * taken.dot(&ne.hessian.mul_vector(&taken)));
         let small_step = taken.amax() <= options.step_tolerance;
         // The trial is evaluated with its normal equations: most steps are accepted, and
         // then the next iteration needs them anyway.
@@ -267,37 +340,34 @@ pub fn solve(
     report
 }
 
-/// Solves `(H + μ D) δ = −g − H δ_fixed` on the `open` subset, with the other
+/// Solves `(H + μ D) δ = −g − H δ_fixed` on the `open` positions, with the other
 /// components held at `fixed` (zero for parameters on an active bound, the distance to
 /// the bound for those a previous round clamped). `None` when the damped matrix is not
 /// positive definite.
-fn damped_step(
-    ne: &NormalEquations,
-    open: &[usize],
+fn damped_step<M: NormalMatrix>(
+    ne: &NormalEquations<M>,
+    diagonal: &[f64],
+    open: &[bool],
     fixed: &DVector<f64>,
     mu: f64,
     min_diagonal: f64,
 ) -> Option<DVector<f64>> {
-    let m = open.len();
-    let max_diag = open.iter().map(|&k| ne.hessian[(k, k)]).fold(0.0, f64::max);
+    let max_diag = (0..diagonal.len())
+        .filter(|&k| open[k])
+        .map(|k| diagonal[k])
+        .fold(0.0, f64::max);
     let floor = (max_diag * min_diagonal).max(f64::MIN_POSITIVE);
-    let rhs = -(&ne.gradient + &ne.hessian * fixed);
-    let mut a = DMatrix::zeros(m, m);
-    let mut b = DVector::zeros(m);
-    for (r, &kr) in open.iter().enumerate() {
-        for (c, &kc) in open.iter().enumerate() {
-            a[(r, c)] = ne.hessian[(kr, kc)];
-        }
-        a[(r, r)] += mu * ne.hessian[(kr, kr)].max(floor);
-        b[r] = rhs[kr];
-    }
-    let x = a.cholesky()?.solve(&b);
+    let rhs = -(&ne.gradient + ne.hessian.mul_vector(fixed));
+    let damping: Vec<f64> = diagonal.iter().map(|d| mu * d.max(floor)).collect();
+    let x = ne.hessian.solve_damped(open, &damping, &rhs)?;
     if x.iter().any(|v| !v.is_finite()) {
         return None;
     }
     let mut step = fixed.clone();
-    for (r, &k) in open.iter().enumerate() {
-        step[k] = x[r];
+    for (k, &o) in open.iter().enumerate() {
+        if o {
+            step[k] = x[k];
+        }
     }
     Some(step)
 }
@@ -336,6 +406,7 @@ mod tests {
     struct Rosenbrock;
 
     impl Problem for Rosenbrock {
+        type Matrix = DMatrix<f64>;
         fn normal_equations(&mut self, p: &[f64], free: &[usize]) -> NormalEquations {
             let r = [10.0 * (p[1] - p[0] * p[0]), 1.0 - p[0]];
             let j = [[-20.0 * p[0], 10.0], [-1.0, 0.0]];

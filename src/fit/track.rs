@@ -5,7 +5,7 @@
 //! [`crate::fit::fit`], so a frame that fails is reported and the next one starts from the
 //! last good pose instead of from garbage.
 
-use crate::fit::{FitOptions, FitResult, Frame, SequenceLayout, Stage, fit};
+use super::{FitOptions, FitResult, Stage, fit_pose};
 use crate::model::Model;
 use crate::observation::ObservationSet;
 use crate::pose::{Pose, Shape};
@@ -80,13 +80,6 @@ pub fn track(
     options: &TrackOptions,
     mut progress: impl FnMut(usize, &TrackedFrame),
 ) -> Vec<TrackedFrame> {
-    let layout = model.layout();
-    let seq = SequenceLayout::new(model, 1);
-    let free_local: Vec<usize> = options
-        .free
-        .clone()
-        .unwrap_or_else(|| (0..layout.pose_len()).collect());
-    let free = seq.in_every_frame(&free_local);
     let mut out: Vec<TrackedFrame> = Vec::with_capacity(frames.len());
     let mut last_good: Vec<Pose> = vec![initial.clone()];
     for (k, observations) in frames.iter().enumerate() {
@@ -95,12 +88,14 @@ pub fn track(
             (true, true) => predict(model, &last_good[last_good.len() - 2], current),
             _ => current.clone(),
         };
-        let problem_frames = [Frame {
-            observations: observations.clone(),
-        }];
-        let init = seq.assemble(&[start.to_params(shape)]);
-        let result = fit(model, &problem_frames, &init, &free, &options.fit);
-        let (pose, _) = Pose::from_params(layout, &seq.frame_params(&result.params, 0));
+        let (pose, result) = fit_pose(
+            model,
+            observations,
+            &start,
+            shape,
+            options.free.as_deref(),
+            &options.fit,
+        );
         if result.failure.is_none() {
             last_good.push(pose.clone());
             if last_good.len() > 2 {

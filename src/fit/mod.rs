@@ -23,21 +23,39 @@
 //! * `ρ(r) = ½ r²`, or the Cauchy loss `½ σ² ln(1 + r²/σ²)` (solved as iteratively
 //!   reweighted least squares) where outliers would dominate the wide stage.
 //!
+//! Two optional terms join the data (both stiffnesses are relative to the mean diagonal
+//! of the data's normal matrix at the start of a stage, so they mean the same whatever
+//! the number and weight of the observations):
+//!
+//! * a weak prior `½ s Σ (x_k − x_k⁰)²` holding each free parameter near a reference
+//!   (pose and shape parameters each with their own stiffness), for the directions the
+//!   data do not determine;
+//! * the constant-angular-speed prior of the global fit (paper §5),
+//!   `½ s Σ_f Σ_k (x_{f+1,k} − 2 x_{f,k} + x_{f−1,k})²` over every pose parameter of
+//!   consecutive frames.
+//!
 //! Normal equations are assembled from sparse rows (a point's field depends only on the
 //! parameters of its segment's chain), in parallel over fixed chunks reduced in order, so
-//! results do not depend on the thread count.
+//! results do not depend on the thread count. They are stored as a [`BlockArrow`]: one
+//! block per frame's pose, coupled to its neighbours only by the smoothness prior, and
+//! the shared shape as the border — so a fit over hundreds of frames costs time linear
+//! in their number.
+
+pub mod global;
+pub mod track;
 
 use std::collections::BTreeMap;
 
-use nalgebra::{DMatrix, DVector};
+use nalgebra::DVector;
 use rand::{Rng, SeedableRng, rngs::StdRng};
 use rayon::prelude::*;
 
 use crate::field::PosedModel;
 use crate::model::Model;
 use crate::observation::{ObservationSet, Scratch, Target};
+use crate::pose::{Pose, Shape, TRANSLATION_LEN};
 use crate::primitive::LEVEL;
-use crate::solver::{self, LmOptions, NormalEquations, Problem, Report};
+use crate::solver::{self, BlockArrow, LmOptions, NormalEquations, NormalMatrix, Problem, Report};
 
 /// The residual each observation's field value is turned into.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, serde::Serialize)]
@@ -52,14 +70,16 @@ pub enum Residual {
 #[derive(Debug, Clone)]
 pub struct Stage {
     pub residual: Residual,
-    /// Cauchy loss scale σ (in residual units); `None` for plain least squares.
+    /// Cauchy loss scale σ (in units of the field residual; each observation type
+    /// scales it by its [`ObservationSet::residual_scale`]); `None` for plain least
+    /// squares.
     pub robust_scale: Option<f64>,
     /// Free only the joints at most this deep in the skeleton (the root is depth 0) and
     /// no shape: errors compound down the kinematic chains, so the trunk is placed before
     /// the limbs. `None`: every free parameter.
     pub max_depth: Option<usize>,
-    /// Use every `subsample`-th observation of each set (1: all). Early stages only need
-    /// the gist of the data.
+    /// Use every `subsample`-th observation of each set (1: all), keeping at least 256
+    /// of a set. Early stages only need the gist of the data.
     pub subsample: usize,
     pub lm: LmOptions,
 }
@@ -114,12 +134,22 @@ pub struct FitOptions {
     pub inlier_distance: f64,
     /// Judge the inlier fraction on every this-many-th observation. Default 1.
     pub inlier_subsample: usize,
-    /// Stiffness of a weak prior holding every free parameter near its initial value,
-    /// relative to the mean diagonal of the data's normal matrix at the start of each
-    /// stage. It keeps directions the data cannot determine (the twist of a round
-    /// segment) where they were instead of letting them drift; well-observed parameters
-    /// move by a negligible fraction of this. Default 1e-3; 0 disables it.
+    /// Stiffness of a weak prior holding every free pose parameter near its initial
+    /// value, relative to the mean diagonal of the data's normal matrix over the free
+    /// pose parameters at the start of each stage. It keeps directions the data cannot
+    /// determine (the twist of a round segment) where they were instead of letting them
+    /// drift; well-observed parameters move by a negligible fraction of this. Default 0
+    /// (off); tracking uses 1e-3.
     pub prior_stiffness: f64,
+    /// The same for the free shape coefficients, relative to the mean diagonal over them:
+    /// a coefficient the data barely see (a hand's width) stays where it started instead
+    /// of running to a bound. Default 0 (off).
+    pub shape_prior_stiffness: f64,
+    /// Stiffness of the constant-angular-speed prior over consecutive frames (second
+    /// differences of every pose parameter), relative to the mean diagonal over the free
+    /// pose parameters. Only meaningful when the frames are consecutive frames of one
+    /// sequence (the global fit). Default 0 (off).
+    pub smoothness: f64,
     /// Basin hopping against local minima of the limbs (a knee folded the wrong way, an
     /// elbow's flexion traded for its twist): after the fit, this many times, every free
     /// joint angle of the best result so far is moved by a random amount up to
@@ -149,6 +179,8 @@ impl Default for FitOptions {
             inlier_distance: 0.02,
             inlier_subsample: 1,
             prior_stiffness: 0.0,
+            shape_prior_stiffness: 0.0,
+            smoothness: 0.0,
             restarts: 2,
             restart_spread: 15f64.to_radians(),
         }
@@ -260,22 +292,37 @@ pub struct FitProblem<'a> {
     weights: Option<Vec<Vec<f64>>>,
     parallel: bool,
     prior: Option<Prior>,
+    smoothness: Option<Smoothness>,
 }
 
-/// `½ s Σ_k (x_k − reference_k)²` over the free parameters.
+/// `½ s Σ_k (x_k − reference_k)²` over the free parameters, with one `s` for pose and
+/// one for shape parameters.
 struct Prior {
     reference: Vec<f64>,
-    relative_stiffness: f64,
+    pose_relative: f64,
+    shape_relative: f64,
+    /// `(s_pose, s_shape)`, fixed at the first assembly.
+    stiffness: Option<(f64, f64)>,
+}
+
+/// `½ s Σ_f Σ_k (x_{f+1,k} − 2 x_{f,k} + x_{f−1,k})²` over the pose parameters.
+struct Smoothness {
+    relative: f64,
     /// `s`, fixed at the first assembly.
     stiffness: Option<f64>,
 }
 
 const CHUNK: usize = 256;
+/// Subsampling keeps at least this many observations of a set.
+const MIN_SUBSAMPLED: usize = 256;
 
 /// Residual and its derivative scale `dr/dF`; `None` when the observation carries no
 /// information in this residual (log of a vanishing field).
 #[inline]
 fn residual_of(kind: Residual, target: Target, f: f64) -> Option<(f64, f64)> {
+    if target == Target::Residual {
+        return Some((f, 1.0));
+    }
     let (r, dr) = match kind {
         Residual::Field => (f - LEVEL, 1.0),
         Residual::LogField => {
@@ -350,6 +397,7 @@ impl<'a> FitProblem<'a> {
             weights: None,
             parallel,
             prior: None,
+            smoothness: None,
         }
     }
 
@@ -359,12 +407,31 @@ impl<'a> FitProblem<'a> {
         self
     }
 
-    /// Adds the weak prior towards `reference` (see [`FitOptions::prior_stiffness`]).
-    pub fn with_prior(mut self, reference: &[f64], relative_stiffness: f64) -> FitProblem<'a> {
-        if relative_stiffness > 0.0 {
+    /// Adds the weak prior towards `reference` (see [`FitOptions::prior_stiffness`] and
+    /// [`FitOptions::shape_prior_stiffness`]).
+    pub fn with_prior(
+        mut self,
+        reference: &[f64],
+        pose_relative: f64,
+        shape_relative: f64,
+    ) -> FitProblem<'a> {
+        if pose_relative > 0.0 || shape_relative > 0.0 {
             self.prior = Some(Prior {
                 reference: reference.to_vec(),
-                relative_stiffness,
+                pose_relative,
+                shape_relative,
+                stiffness: None,
+            });
+        }
+        self
+    }
+
+    /// Adds the constant-angular-speed prior over consecutive frames (see
+    /// [`FitOptions::smoothness`]).
+    pub fn with_smoothness(mut self, relative: f64) -> FitProblem<'a> {
+        if relative > 0.0 && self.frames.len() >= 3 {
+            self.smoothness = Some(Smoothness {
+                relative,
                 stiffness: None,
             });
         }
@@ -393,8 +460,11 @@ impl<'a> FitProblem<'a> {
         work: impl Fn(std::iter::StepBy<std::ops::Range<usize>>) -> T + Sync,
     ) -> Vec<T> {
         // Each chunk holds CHUNK used observations; with a stride they are spread out.
-        let span = CHUNK * self.stride;
-        let make = |k: usize| (k * span..((k + 1) * span).min(n)).step_by(self.stride);
+        // A set is never thinned below MIN_SUBSAMPLED observations (a few clicks must
+        // all count).
+        let stride = self.stride.min((n / MIN_SUBSAMPLED).max(1));
+        let span = CHUNK * stride;
+        let make = |k: usize| (k * span..((k + 1) * span).min(n)).step_by(stride);
         let count = n.div_ceil(span);
         if self.parallel {
             (0..count).into_par_iter().map(|k| work(make(k))).collect()
@@ -418,13 +488,14 @@ impl<'a> FitProblem<'a> {
             let posed = PosedModel::from_params(self.model, &local);
             for (j, set) in frame.observations.iter().enumerate() {
                 let target = set.target();
+                let robust = self.robust_scale.map(|s| s * set.residual_scale());
                 let parts: Vec<f64> = self.map_chunks(set.len(), |range| {
                     let mut s = 0.0;
                     for i in range {
                         if let Some((r, _)) =
                             residual_of(self.residual, target, set.value(&posed, i))
                         {
-                            s += set.weight(i) * loss(self.robust_scale, r).0;
+                            s += set.weight(i) * loss(robust, r).0;
                         }
                     }
                     s
@@ -460,7 +531,7 @@ impl<'a> FitProblem<'a> {
     }
 
     /// Normal equations at `params` over `free`.
-    fn assemble(&mut self, params: &[f64], free: &[usize]) -> NormalEquations {
+    fn assemble(&mut self, params: &[f64], free: &[usize]) -> NormalEquations<BlockArrow> {
         let n = free.len();
         let mut pos_of_global = vec![usize::MAX; self.layout.len()];
         for (k, &i) in free.iter().enumerate() {
@@ -486,6 +557,7 @@ impl<'a> FitProblem<'a> {
             let mut sets = Vec::with_capacity(frame.observations.len());
             for set in &frame.observations {
                 let target = set.target();
+                let robust = self.robust_scale.map(|s| s * set.residual_scale());
                 let parts: Vec<Accumulator> = self.map_chunks(set.len(), |range| {
                     let mut a = Accumulator::new(m);
                     let mut scratch = Scratch::default();
@@ -496,7 +568,7 @@ impl<'a> FitProblem<'a> {
                         let Some((r, dr)) = residual_of(self.residual, target, lin.value) else {
                             continue;
                         };
-                        let (rho, w_rho) = loss(self.robust_scale, r);
+                        let (rho, w_rho) = loss(robust, r);
                         let w = set.weight(i);
                         a.cost += w * rho;
                         d.clear();
@@ -536,7 +608,7 @@ impl<'a> FitProblem<'a> {
             self.weights = Some(self.eq6_weights(&grad_sq));
         }
         let weights = self.weights.as_ref().expect("weights just computed");
-        let mut hessian = DMatrix::zeros(n, n);
+        let mut hessian = self.structure(free);
         let mut gradient = DVector::zeros(n);
         let mut cost = 0.0;
         for (f, (compact_pos, sets)) in per_frame.iter().enumerate() {
@@ -544,34 +616,69 @@ impl<'a> FitProblem<'a> {
             for (j, acc) in sets.iter().enumerate() {
                 let c2 = weights[f][j].powi(2);
                 cost += c2 * acc.cost;
-                // Each pair was added once, at (ka, kb) in list order: fold into a full
-                // symmetric matrix in global positions.
+                // Each pair was added once, at (ka, kb) in list order.
                 for ka in 0..m {
                     gradient[compact_pos[ka]] += c2 * acc.g[ka];
                     for kb in 0..m {
                         let v = acc.h[ka * m + kb];
-                        if v == 0.0 {
-                            continue;
-                        }
-                        let (pa, pb) = (compact_pos[ka], compact_pos[kb]);
-                        hessian[(pa, pb)] += c2 * v;
-                        if pa != pb {
-                            hessian[(pb, pa)] += c2 * v;
+                        if v != 0.0 {
+                            hessian.add(compact_pos[ka], compact_pos[kb], c2 * v);
                         }
                     }
                 }
             }
         }
+        let is_shape: Vec<bool> = free.iter().map(|&i| i < self.layout.shape_len).collect();
+        let diagonal = hessian.diagonal_entries();
+        let mean_diagonal = |shape: bool| {
+            let (sum, count) = (0..n)
+                .filter(|&k| is_shape[k] == shape)
+                .fold((0.0, 0usize), |(s, c), k| (s + diagonal[k], c + 1));
+            sum / count.max(1) as f64
+        };
         if let Some(prior) = self.prior.as_mut() {
-            let s = *prior.stiffness.get_or_insert_with(|| {
-                prior.relative_stiffness * (0..n).map(|k| hessian[(k, k)]).sum::<f64>()
-                    / n.max(1) as f64
+            let (s_pose, s_shape) = *prior.stiffness.get_or_insert_with(|| {
+                (
+                    prior.pose_relative * mean_diagonal(false),
+                    prior.shape_relative * mean_diagonal(true),
+                )
             });
             for (k, &i) in free.iter().enumerate() {
+                let s = if is_shape[k] { s_shape } else { s_pose };
+                if s == 0.0 {
+                    continue;
+                }
                 let d = params[i] - prior.reference[i];
-                hessian[(k, k)] += s;
+                hessian.add(k, k, s);
                 gradient[k] += s * d;
                 cost += 0.5 * s * d * d;
+            }
+        }
+        if let Some(smooth) = self.smoothness.as_mut() {
+            let s = *smooth
+                .stiffness
+                .get_or_insert_with(|| smooth.relative * mean_diagonal(false));
+            let l = self.layout;
+            for i in 0..l.pose_len {
+                for f in 1..l.frames - 1 {
+                    let g = [l.global(f - 1, i), l.global(f, i), l.global(f + 1, i)];
+                    let r = params[g[0]] - 2.0 * params[g[1]] + params[g[2]];
+                    cost += 0.5 * s * r * r;
+                    const C: [f64; 3] = [1.0, -2.0, 1.0];
+                    for a in 0..3 {
+                        let pa = pos_of_global[g[a]];
+                        if pa == usize::MAX {
+                            continue;
+                        }
+                        gradient[pa] += s * C[a] * r;
+                        for b in a..3 {
+                            let pb = pos_of_global[g[b]];
+                            if pb != usize::MAX {
+                                hessian.add(pa, pb, s * C[a] * C[b]);
+                            }
+                        }
+                    }
+                }
             }
         }
         NormalEquations {
@@ -579,6 +686,25 @@ impl<'a> FitProblem<'a> {
             gradient,
             cost,
         }
+    }
+
+    /// The zero normal matrix over `free`: one block per frame (its free pose
+    /// parameters), the free shape coefficients as the border, neighbouring frames
+    /// coupled up to two apart when the smoothness prior is on.
+    fn structure(&self, free: &[usize]) -> BlockArrow {
+        let l = &self.layout;
+        let mut blocks = vec![Vec::new(); l.frames];
+        let mut border = Vec::new();
+        for (k, &i) in free.iter().enumerate() {
+            if i < l.shape_len {
+                border.push(k);
+            } else {
+                blocks[(i - l.shape_len) / l.pose_len].push(k);
+            }
+        }
+        let bandwidth = if self.smoothness.is_some() { 2 } else { 0 };
+        BlockArrow::new(blocks, border, bandwidth)
+            .unwrap_or_else(|e| unreachable!("free indices are distinct: {e}"))
     }
 
     /// Marginal standard deviation of each free parameter at `params` (see
@@ -610,12 +736,18 @@ impl<'a> FitProblem<'a> {
         }
         abs_r.sort_by(f64::total_cmp);
         let sigma = 1.4826 * abs_r[abs_r.len() / 2];
-        solver::marginal_std(&ne, sigma * sigma)
+        let dense = NormalEquations {
+            hessian: ne.hessian.to_dense(),
+            gradient: ne.gradient,
+            cost: ne.cost,
+        };
+        solver::marginal_std(&dense, sigma * sigma)
     }
 }
 
 impl Problem for FitProblem<'_> {
-    fn normal_equations(&mut self, params: &[f64], free: &[usize]) -> NormalEquations {
+    type Matrix = BlockArrow;
+    fn normal_equations(&mut self, params: &[f64], free: &[usize]) -> NormalEquations<BlockArrow> {
         self.assemble(params, free)
     }
 }
@@ -627,10 +759,12 @@ pub struct FitResult {
     pub params: Vec<f64>,
     /// One solver report per stage.
     pub stages: Vec<(Residual, Report)>,
-    /// Per frame: fraction of points within `inlier_distance` of the fitted skin.
+    /// Per frame: fraction of the observations that should lie on the skin (points,
+    /// silhouette rays) within `inlier_distance` of the fitted skin; NaN for a frame
+    /// with none (only joint targets), which is not judged.
     pub inlier_fraction: Vec<f64>,
-    /// Why the fit failed, when it did (frames too far from their points, nothing free…).
-    pub failure: Option<String>,
+    /// Why the fit failed, when it did.
+    pub failure: Option<FitFailure>,
     /// The Eq. 6 weights of the last stage (frame, set).
     pub weights: Vec<Vec<f64>>,
 }
@@ -642,12 +776,54 @@ impl FitResult {
     }
 }
 
+/// Why a fit is not to be trusted. Not converging within the iteration cap is not a
+/// failure by itself (see the stage reports); these are.
+#[derive(Debug, Clone, PartialEq, serde::Serialize)]
+#[serde(tag = "kind", rename_all = "snake_case")]
+pub enum FitFailure {
+    /// Nothing was free to fit.
+    NothingFree,
+    /// The cost or its derivatives were not finite at the start of a stage.
+    NonFinite { initial_cost: f64 },
+    /// Too few of a frame's points lie near the fitted skin.
+    TooFewInliers {
+        frame: usize,
+        /// Fraction of the frame's points within `distance_m` of the skin.
+        fraction: f64,
+        needed: f64,
+        distance_m: f64,
+    },
+}
+
+impl std::fmt::Display for FitFailure {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        match self {
+            FitFailure::NothingFree => write!(f, "no free parameter"),
+            FitFailure::NonFinite { initial_cost } => {
+                write!(f, "the cost was not finite (initial cost {initial_cost})")
+            }
+            FitFailure::TooFewInliers {
+                frame,
+                fraction,
+                needed,
+                distance_m,
+            } => write!(
+                f,
+                "frame {frame}: only {:.0} % of the points lie within {:.0} mm of the fitted skin (need {:.0} %)",
+                fraction * 100.0,
+                distance_m * 1e3,
+                needed * 100.0
+            ),
+        }
+    }
+}
+
 /// Skeleton depth of each global parameter (root translation 0, an angle its joint's
 /// depth, shape `usize::MAX`).
 fn param_depths(model: &Model, layout: &SequenceLayout) -> Vec<usize> {
     let skel = model.skeleton();
     let mut local = vec![usize::MAX; model.layout().len()];
-    local[..3].fill(0);
+    local[..TRANSLATION_LEN].fill(0);
     for (j, joint) in skel.joints().iter().enumerate() {
         for k in 0..joint.dofs.len() {
             local[model.layout().angle(joint.first_angle + k)] = skel.chain(j).len() - 1;
@@ -687,7 +863,9 @@ pub fn fit(
     let angles: Vec<usize> = free
         .iter()
         .copied()
-        .filter(|&i| i >= layout.shape_len && (i - layout.shape_len) % layout.pose_len >= 3)
+        .filter(|&i| {
+            i >= layout.shape_len && (i - layout.shape_len) % layout.pose_len >= TRANSLATION_LEN
+        })
         .collect();
     for _ in 0..options.restarts {
         let mut start = best.params.clone();
@@ -748,7 +926,12 @@ fn fit_stages(
             options.parallel,
         )
         .with_stride(stage.subsample)
-        .with_prior(reference, options.prior_stiffness);
+        .with_prior(
+            reference,
+            options.prior_stiffness,
+            options.shape_prior_stiffness,
+        )
+        .with_smoothness(options.smoothness);
         let report = solver::solve(
             &mut problem,
             &mut params,
@@ -772,43 +955,43 @@ fn fit_stages(
                 .iter()
                 .filter(|s| s.target() == Target::Level)
             {
-                total += set.len();
+                let step = options.inlier_subsample.max(1);
+                let judged: Vec<usize> = (0..set.len()).step_by(step).collect();
+                total += judged.len();
                 let near = |i: &usize| set.skin_distance(&posed, *i) < options.inlier_distance;
                 inside += if options.parallel {
-                    (0..set.len()).into_par_iter().filter(near).count()
+                    judged.par_iter().filter(|i| near(i)).count()
                 } else {
-                    (0..set.len()).filter(near).count()
+                    judged.iter().filter(|i| near(i)).count()
                 };
             }
             if total == 0 {
-                0.0
+                // Nothing that should lie on the skin (joint targets only): not judged.
+                f64::NAN
             } else {
                 inside as f64 / total as f64
             }
         })
         .collect();
     let failure = if free.is_empty() {
-        Some("no free parameter".to_string())
+        Some(FitFailure::NothingFree)
     } else if let Some((_, r)) = stages
         .iter()
         .find(|(_, r)| r.termination == solver::Termination::NonFinite)
     {
-        Some(format!(
-            "the cost was not finite (initial cost {})",
-            r.initial_cost
-        ))
+        Some(FitFailure::NonFinite {
+            initial_cost: r.initial_cost,
+        })
     } else {
         inlier_fraction
             .iter()
             .enumerate()
             .find(|(_, q)| **q < options.min_inlier_fraction)
-            .map(|(f, q)| {
-                format!(
-                    "frame {f}: only {:.0} % of the points lie within {:.0} mm of the fitted skin (need {:.0} %)",
-                    q * 100.0,
-                    options.inlier_distance * 1e3,
-                    options.min_inlier_fraction * 100.0
-                )
+            .map(|(frame, &fraction)| FitFailure::TooFewInliers {
+                frame,
+                fraction,
+                needed: options.min_inlier_fraction,
+                distance_m: options.inlier_distance,
             })
     };
     FitResult {
@@ -818,4 +1001,52 @@ fn fit_stages(
         failure,
         weights,
     }
+}
+
+/// A one-frame, pose-only fit of `observations` from `start` with `shape` held: the
+/// plumbing of [`SequenceLayout`] for the common case. `free` lists parameters of the
+/// model's one-frame layout to fit (every pose parameter when `None`). Returns the
+/// fitted pose and the fit's report.
+pub fn fit_pose(
+    model: &Model,
+    observations: &[&dyn ObservationSet],
+    start: &Pose,
+    shape: &Shape,
+    free: Option<&[usize]>,
+    options: &FitOptions,
+) -> (Pose, FitResult) {
+    let (pose, _, result) = fit_frame(model, observations, start, shape, free, false, options);
+    (pose, result)
+}
+
+/// [`fit_pose`] that also fits the shape when `with_shape`; returns the fitted pose and
+/// shape.
+pub fn fit_frame(
+    model: &Model,
+    observations: &[&dyn ObservationSet],
+    start: &Pose,
+    shape: &Shape,
+    free: Option<&[usize]>,
+    with_shape: bool,
+    options: &FitOptions,
+) -> (Pose, Shape, FitResult) {
+    let seq = SequenceLayout::new(model, 1);
+    let all: Vec<usize> = (0..model.layout().pose_len()).collect();
+    let mut free = seq.in_every_frame(free.unwrap_or(&all));
+    if with_shape {
+        free.extend(0..seq.shape_len);
+        free.sort_unstable();
+    }
+    let frames = [Frame {
+        observations: observations.to_vec(),
+    }];
+    let result = fit(
+        model,
+        &frames,
+        &seq.assemble(&[start.to_params(shape)]),
+        &free,
+        options,
+    );
+    let (pose, fitted) = Pose::from_params(model.layout(), &seq.frame_params(&result.params, 0));
+    (pose, fitted, result)
 }

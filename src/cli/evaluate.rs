@@ -1,0 +1,119 @@
+//! `softcap evaluate`: a result against a capture's ground truth (`gt/`).
+
+use std::path::PathBuf;
+
+use anyhow::Context;
+use clap::Args as ClapArgs;
+use softcap::capture::Capture;
+use softcap::io::result::read_result;
+use softcap::pipeline::evaluate::{JOINT_MAPS_TOML, evaluate, parse_joint_maps};
+
+use super::fit::Up;
+
+#[derive(ClapArgs)]
+pub struct EvaluateArgs {
+    /// Capture folder with a gt/ folder (meshes/, joints.json, holdout/).
+    capture: PathBuf,
+    /// The result.json of `softcap capture`.
+    result: PathBuf,
+    /// Model file, or `human` / `quadruped` (default: the one the result names).
+    #[arg(long)]
+    model: Option<PathBuf>,
+    /// The world's up axis (default: the result's).
+    #[arg(long, value_enum)]
+    up: Option<Up>,
+    /// Joint maps (TOML, the layout of models/joint_maps.toml) from the character's
+    /// joints in gt/joints.json to the model's; default: the shipped maps.
+    #[arg(long)]
+    joint_map: Option<PathBuf>,
+    /// Also write the scores as JSON here.
+    #[arg(long)]
+    json: Option<PathBuf>,
+    /// Also write overlays of the fit on every capture and held-out camera here
+    /// (<dir>/<camera>/<frame>.png; fitted outline green, true mask red).
+    #[arg(long)]
+    overlays: Option<PathBuf>,
+}
+
+pub fn run(args: EvaluateArgs) -> anyhow::Result<()> {
+    let result = read_result(&args.result)?;
+    let model_arg = args
+        .model
+        .clone()
+        .unwrap_or_else(|| PathBuf::from(&result.model));
+    let up = match (args.up, result.up.as_str()) {
+        (Some(u), _) => u.into(),
+        (None, "y") => softcap::skeleton::Axis::Y,
+        _ => softcap::skeleton::Axis::Z,
+    };
+    let model = super::load_model(&model_arg)?.with_up(up);
+    let (shape, frames) = result
+        .poses(&model)
+        .map_err(|e| anyhow::anyhow!("{}: {e}", args.result.display()))?;
+    let capture = Capture::open(&args.capture)?;
+    let maps = match &args.joint_map {
+        Some(p) => {
+            let text = std::fs::read_to_string(p).with_context(|| p.display().to_string())?;
+            parse_joint_maps(&text, p)?
+        }
+        None => parse_joint_maps(
+            JOINT_MAPS_TOML,
+            std::path::Path::new("models/joint_maps.toml"),
+        )?,
+    };
+    let e = evaluate(&capture, &model, &frames, &shape, &maps)?;
+    let views = |names: &[String], v: &[f64]| {
+        names
+            .iter()
+            .zip(v)
+            .map(|(n, v)| format!("{n} {v:.3}"))
+            .collect::<Vec<_>>()
+            .join(", ")
+    };
+    println!("{} frames of {}", e.frames.len(), args.capture.display());
+    println!("IoU, capture views: {}", views(&e.cameras, &e.iou));
+    if !e.holdout_cameras.is_empty() {
+        println!(
+            "IoU, held-out views: {}",
+            views(&e.holdout_cameras, &e.holdout_iou)
+        );
+    }
+    if e.truth_to_skin.count > 0 {
+        println!("{}", e.surface_summary());
+    }
+    match (&e.joint_map, e.joint_mean_mm, e.joint_max_mm) {
+        (Some(map), Some(mean), Some(max)) => println!(
+            "joint centres ({} joints, map `{map}`): mean {mean:.1} mm, max {max:.1} mm",
+            e.joints_matched
+        ),
+        _ => println!(
+            "joint centres: not scored (no joint map matches gt/joints.json; pass --joint-map)"
+        ),
+    }
+    let flagged = result.frames.iter().filter(|f| !f.trusted).count();
+    println!(
+        "frames flagged by the fit: {flagged} of {}",
+        result.frames.len()
+    );
+    if let Some(dir) = &args.overlays {
+        let holdout_dir = args.capture.join("gt/holdout");
+        let holdout = holdout_dir
+            .join("intri.yml")
+            .is_file()
+            .then(|| Capture::open(&holdout_dir))
+            .transpose()?;
+        for (name, pose) in &frames {
+            let posed = softcap::field::PosedModel::new(&model, pose, &shape);
+            super::write_overlays(dir, &capture, &posed, name)?;
+            if let Some(h) = &holdout {
+                super::write_overlays(dir, h, &posed, name)?;
+            }
+        }
+        println!("overlays in {}", dir.display());
+    }
+    if let Some(path) = &args.json {
+        let text = serde_json::to_string_pretty(&e)?;
+        softcap::io::write_atomic(path, |w| w.write_all(text.as_bytes()))?;
+    }
+    Ok(())
+}

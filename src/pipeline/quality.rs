@@ -1,0 +1,306 @@
+//! How well a fitted frame agrees with its evidence, and whether to trust it.
+//!
+//! Agreement is measured where the evidence is independent of the fit's own residuals:
+//! the silhouette IoU of the model with every view's mask (or, without masks, with the
+//! view's *point mask*: the frame's 3-D points projected into the view and dilated), and
+//! the share of the frame's points that lie near the fitted skin. A frame is *trusted*
+//! when no [`Flag`] applies; every output and the exit status use this one definition.
+
+use image::GrayImage;
+use nalgebra::{Point2, Point3, Vector3};
+use rayon::prelude::*;
+
+use crate::camera::Camera;
+use crate::contour::iou;
+use crate::field::PosedModel;
+use crate::observation::{ObservationSet, PointCloud};
+use crate::render::model_silhouettes;
+
+/// Thresholds of [`flags`].
+#[derive(Debug, Clone, PartialEq, serde::Serialize, serde::Deserialize)]
+pub struct TrustOptions {
+    /// A frame is flagged when fewer of its points than this lie within
+    /// `inlier_distance` of the skin. Default 0.5.
+    pub min_inliers: f64,
+    /// Metres. Default 0.02.
+    pub inlier_distance: f64,
+    /// A frame is flagged when a view's silhouette IoU is below this (views with masks
+    /// only). Default 0.6.
+    pub min_iou: f64,
+}
+
+impl Default for TrustOptions {
+    fn default() -> Self {
+        TrustOptions {
+            min_inliers: 0.5,
+            inlier_distance: 0.02,
+            min_iou: 0.6,
+        }
+    }
+}
+
+/// Why a frame is not trusted.
+#[derive(Debug, Clone, PartialEq, serde::Serialize, serde::Deserialize)]
+#[serde(tag = "kind", rename_all = "snake_case")]
+pub enum Flag {
+    /// Too few of the frame's points lie near the fitted skin.
+    FewInliers { fraction: f64, needed: f64 },
+    /// The model's silhouette disagrees with a view's mask.
+    SilhouetteMismatch {
+        camera: String,
+        iou: f64,
+        needed: f64,
+    },
+    /// A shape coefficient sits on its bound: the body's proportions are not what the
+    /// data say, only the nearest the model allows.
+    ShapeOnBound { coefficient: String, value: f64 },
+    /// Tracking lost the body here and it was found again by initialization.
+    Reinitialized,
+    /// The frame had no usable evidence (no points, no silhouettes).
+    NoEvidence,
+    /// The solver could not run (a non-finite cost).
+    FitFailed { reason: String },
+}
+
+impl std::fmt::Display for Flag {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        match self {
+            Flag::FewInliers { fraction, needed } => write!(
+                f,
+                "only {:.0} % of the points lie near the fitted skin (need {:.0} %)",
+                fraction * 100.0,
+                needed * 100.0
+            ),
+            Flag::SilhouetteMismatch {
+                camera,
+                iou,
+                needed,
+            } => write!(
+                f,
+                "camera {camera}: silhouette IoU {iou:.2} (need {needed:.2})"
+            ),
+            Flag::ShapeOnBound { coefficient, value } => {
+                write!(
+                    f,
+                    "shape coefficient {coefficient} = {value:.2} is on its bound"
+                )
+            }
+            Flag::Reinitialized => write!(f, "tracking was lost and the body re-initialized"),
+            Flag::NoEvidence => write!(f, "no points and no silhouettes"),
+            Flag::FitFailed { reason } => write!(f, "the fit failed: {reason}"),
+        }
+    }
+}
+
+/// How well a posed model agrees with one frame's evidence.
+#[derive(Debug, Clone, PartialEq, serde::Serialize, serde::Deserialize)]
+pub struct Agreement {
+    /// Per view (calibration order): silhouette IoU with the view's mask (or point
+    /// mask, see `point_masks`); `None` for a view with neither.
+    pub iou: Vec<Option<f64>>,
+    /// Whether `iou` was measured against point masks, for a capture without masks:
+    /// a ranking aid, not evidence of a wrong silhouette.
+    pub point_masks: bool,
+    /// Share of the frame's points within the inlier distance of the skin; `None`
+    /// without points.
+    pub inliers: Option<f64>,
+}
+
+impl Agreement {
+    /// Mean IoU over the views that have a mask.
+    pub fn mean_iou(&self) -> Option<f64> {
+        let v: Vec<f64> = self.iou.iter().flatten().copied().collect();
+        (!v.is_empty()).then(|| v.iter().sum::<f64>() / v.len() as f64)
+    }
+
+    /// One number to rank candidate fits by, higher is better: the mean silhouette IoU
+    /// (point masks without real ones) times the share of inlying points (each factor 1
+    /// when absent).
+    pub fn score(&self) -> f64 {
+        self.mean_iou().unwrap_or(1.0) * self.inliers.unwrap_or(1.0)
+    }
+}
+
+/// Scores posed models against one frame: its masks (or point masks) and points.
+pub struct Judge<'a> {
+    views: Vec<(&'a Camera, u32, u32)>,
+    masks: Vec<Option<GrayImage>>,
+    /// Whether the masks are the capture's (true) or made from the points.
+    real_masks: bool,
+    points: Option<&'a PointCloud>,
+    inlier_distance: f64,
+    /// Judge the inliers on every this-many-th point.
+    stride: usize,
+}
+
+/// Radius (pixels) of each point's disk in a point mask.
+const POINT_MASK_RADIUS: i64 = 3;
+
+impl<'a> Judge<'a> {
+    /// A judge for a frame seen by `views` `(camera, width, height)` with `masks` (in the
+    /// same order) when it has them; without masks, each view's mask is made from
+    /// `points`.
+    pub fn new(
+        views: Vec<(&'a Camera, u32, u32)>,
+        masks: Option<Vec<GrayImage>>,
+        points: Option<&'a PointCloud>,
+        inlier_distance: f64,
+    ) -> Judge<'a> {
+        let real_masks = masks.is_some();
+        let masks = match masks {
+            Some(m) => m.into_iter().map(Some).collect(),
+            None => views
+                .iter()
+                .map(|(camera, w, h)| points.map(|p| point_mask(camera, *w, *h, p.points())))
+                .collect(),
+        };
+        let stride = points.map_or(1, |p| (p.points().len() / 2000).max(1));
+        Judge {
+            views,
+            masks,
+            real_masks,
+            points,
+            inlier_distance,
+            stride,
+        }
+    }
+
+    /// Whether the IoUs are against real masks (not point masks).
+    pub fn has_masks(&self) -> bool {
+        self.real_masks
+    }
+
+    /// The body's lowest and highest point along `up` (metres), as its silhouettes show
+    /// them: in each view with a real mask, the mask's extreme pixels along the image
+    /// direction of `up` are cast onto the upright plane through `centre` that faces the
+    /// camera; the median over the views. Silhouettes see the feet and the top of the head,
+    /// which stereo points thin out at. `None` without masks.
+    pub fn vertical_extent(&self, centre: &Point3<f64>, up: &Vector3<f64>) -> Option<(f64, f64)> {
+        if !self.real_masks {
+            return None;
+        }
+        let (mut lows, mut highs) = (Vec::new(), Vec::new());
+        for ((camera, _, _), mask) in self.views.iter().zip(&self.masks) {
+            let Some(mask) = mask else { continue };
+            let (Some(c), Some(a)) = (camera.project(centre), camera.project(&(centre + up * 0.1)))
+            else {
+                continue;
+            };
+            let Some(dir) = (a - c).try_normalize(1e-9) else {
+                continue;
+            };
+            // (position along the image's up, pixel) of the lowest and highest pixel.
+            type Extreme = Option<(f64, Point2<f64>)>;
+            let (mut lo, mut hi): (Extreme, Extreme) = (None, None);
+            for (x, y, p) in mask.enumerate_pixels() {
+                if p[0] < 128 {
+                    continue;
+                }
+                let q = Point2::new(x as f64, y as f64);
+                let s = (q - c).dot(&dir);
+                if lo.is_none_or(|l| s < l.0) {
+                    lo = Some((s, q));
+                }
+                if hi.is_none_or(|h| s > h.0) {
+                    hi = Some((s, q));
+                }
+            }
+            let (Some(lo), Some(hi)) = (lo, hi) else {
+                continue;
+            };
+            let eye = camera.centre();
+            let mut normal = centre - eye;
+            normal -= up * normal.dot(up);
+            let Some(normal) = normal.try_normalize(1e-9) else {
+                continue;
+            };
+            let height_at = |px: &Point2<f64>| {
+                let (o, d) = camera.ray(px);
+                let denom = d.dot(&normal);
+                (denom.abs() > 1e-9).then(|| {
+                    let t = (centre - o).dot(&normal) / denom;
+                    (o + d.as_ref() * t).coords.dot(up)
+                })
+            };
+            if let (Some(l), Some(h)) = (height_at(&lo.1), height_at(&hi.1)) {
+                lows.push(l);
+                highs.push(h);
+            }
+        }
+        let median = |mut v: Vec<f64>| {
+            v.sort_by(f64::total_cmp);
+            v[v.len() / 2]
+        };
+        (!lows.is_empty()).then(|| (median(lows), median(highs)))
+    }
+
+    /// The agreement of `posed` with the frame.
+    pub fn agreement(&self, posed: &PosedModel) -> Agreement {
+        let silhouettes = model_silhouettes(posed, &self.views);
+        let iou = silhouettes
+            .iter()
+            .zip(&self.masks)
+            .map(|(s, m)| m.as_ref().map(|m| iou(m, s)))
+            .collect();
+        let inliers = self.points.map(|cloud| {
+            let judged: Vec<usize> = (0..cloud.len()).step_by(self.stride).collect();
+            let near = judged
+                .par_iter()
+                .filter(|&&i| cloud.skin_distance(posed, i) < self.inlier_distance)
+                .count();
+            near as f64 / judged.len().max(1) as f64
+        });
+        Agreement {
+            iou,
+            point_masks: !self.real_masks,
+            inliers,
+        }
+    }
+}
+
+/// A view's mask made from 3-D points: each projected point marks a disk of
+/// [`POINT_MASK_RADIUS`] pixels.
+pub fn point_mask(camera: &Camera, width: u32, height: u32, points: &[Point3<f64>]) -> GrayImage {
+    let mut mask = GrayImage::new(width, height);
+    let r = POINT_MASK_RADIUS;
+    for p in points {
+        let Some(px) = camera.project(p) else {
+            continue;
+        };
+        let (x, y) = (px.x.round() as i64, px.y.round() as i64);
+        for yy in (y - r).max(0)..=(y + r).min(height as i64 - 1) {
+            for xx in (x - r).max(0)..=(x + r).min(width as i64 - 1) {
+                if (xx - x).pow(2) + (yy - y).pow(2) <= r * r {
+                    mask.put_pixel(xx as u32, yy as u32, image::Luma([255]));
+                }
+            }
+        }
+    }
+    mask
+}
+
+/// The flags of one frame (see [`Flag`]); `names` are the views' camera names.
+pub fn flags(agreement: &Agreement, names: &[String], options: &TrustOptions) -> Vec<Flag> {
+    let mut out = Vec::new();
+    if let Some(fraction) = agreement.inliers
+        && fraction < options.min_inliers
+    {
+        out.push(Flag::FewInliers {
+            fraction,
+            needed: options.min_inliers,
+        });
+    }
+    for (camera, iou) in names.iter().zip(&agreement.iou) {
+        if !agreement.point_masks
+            && let Some(iou) = *iou
+            && iou < options.min_iou
+        {
+            out.push(Flag::SilhouetteMismatch {
+                camera: camera.clone(),
+                iou,
+                needed: options.min_iou,
+            });
+        }
+    }
+    out
+}
