@@ -44,6 +44,7 @@ fn main() -> anyhow::Result<()> {
     println!(
         "run | IoU capture views | IoU held-out views | truth→skin mean / p90 (mm) | skin→truth mean / p90 (mm) | joints mean / max (mm) | flagged | s per frame"
     );
+    let mut held_out: Vec<Vec<f64>> = Vec::new();
     for (label, global) in [("tracking alone", false), ("with the global fit", true)] {
         let defaults = CaptureOptions::default();
         let options = CaptureOptions {
@@ -63,6 +64,23 @@ fn main() -> anyhow::Result<()> {
             .collect();
         let e = evaluate(&capture, &model, &frames, &result.shape, &maps)?;
         row(label, &result, &e);
+        held_out.push(
+            e.frames
+                .iter()
+                .map(|f| f.holdout_iou.iter().sum::<f64>() / f.holdout_iou.len().max(1) as f64)
+                .collect(),
+        );
+    }
+    if let [tracking, global] = held_out.as_slice() {
+        let worse = tracking
+            .iter()
+            .zip(global)
+            .filter(|(t, g)| **g < **t - 0.01)
+            .count();
+        println!(
+            "frames whose held-out IoU the global fit lowered by more than 0.01: {worse} of {}",
+            tracking.len()
+        );
     }
     Ok(())
 }

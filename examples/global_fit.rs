@@ -3,8 +3,11 @@
 //! stereo points and every view's silhouette rays. The capture pipeline
 //! ([`reconstruct_sequence`], what `softcap capture` runs) initializes the first frame
 //! automatically and tracks the others; then shape and all poses are fitted together with
-//! the constant-angular-speed prior. Printed per sequence length: joint-angle RMS error
-//! and shape error with tracking alone and after the global fit, and the time of each.
+//! the constant-angular-speed prior. Printed per sequence length, with tracking alone and
+//! after the global fit: the joint-centre error (mm; what the data determine), the
+//! joint-angle RMS error (every angle, and the median over angles of each angle's RMS:
+//! the twists of round segments the data barely see dominate the first), the shape error,
+//! and the time of each.
 //!
 //! ```sh
 //! cargo run --release --example global_fit [-- FRAMES[,FRAMES…] [SEED]]    # default 30,100,300
@@ -14,14 +17,11 @@ use std::time::Instant;
 
 use nalgebra::Point3;
 use rand::{Rng, SeedableRng, rngs::StdRng};
-use rayon::prelude::*;
-use softcap::contour::{ContourOptions, mask_contour_rays};
 use softcap::field::PosedModel;
 use softcap::model::Model;
-use softcap::observation::{FrameObservations, PointCloud, RaySet};
-use softcap::pipeline::{CaptureOptions, ObservedSequence, PointSource, reconstruct_sequence};
+use softcap::pipeline::{CaptureOptions, ObservedSequence, reconstruct_sequence};
 use softcap::pose::{Pose, Shape};
-use softcap::synthetic::{front_pair_observation, ring_cameras, smooth_motion};
+use softcap::synthetic::{observed_sequence, ring_cameras, smooth_motion};
 
 fn main() -> anyhow::Result<()> {
     let args: Vec<String> = std::env::args().skip(1).collect();
@@ -47,67 +47,32 @@ fn main() -> anyhow::Result<()> {
     let truth = smooth_motion(&model, &mut rng, frames, 30.0, 20f64.to_radians());
     let cameras = ring_cameras(4, 3.0, 0.3, Point3::new(0.0, 0.95, 0.0))?;
     let t = Instant::now();
-    // Frames are drawn in parallel, each with its own seeded generator.
-    let observed: Vec<(PointCloud, Vec<RaySet>, Vec<image::GrayImage>)> = truth
-        .par_iter()
-        .enumerate()
-        .map(|(f, pose)| -> anyhow::Result<_> {
-            let mut rng = StdRng::seed_from_u64(seed * 1_000_003 + f as u64);
-            let posed = PosedModel::new(&model, pose, &truth_shape);
-            let (points, masks) =
-                front_pair_observation(&posed, &cameras, 0.35, 3000, 0.005, &mut rng);
-            let rays = cameras
-                .iter()
-                .zip(&masks)
-                .filter_map(|(c, m)| {
-                    mask_contour_rays(c, m, &ContourOptions::default(), "mask").transpose()
-                })
-                .collect::<Result<_, _>>()?;
-            Ok((PointCloud::new(points, "front pair")?, rays, masks))
-        })
-        .collect::<anyhow::Result<_>>()?;
-    let mut frames_seen = Vec::with_capacity(frames);
-    let mut masks = Vec::with_capacity(frames);
-    for (points, silhouettes, m) in observed {
-        frames_seen.push(FrameObservations {
-            points: Some(points),
-            silhouettes,
-            background: Vec::new(),
-            free_space: None,
-            joints: None,
-            keypoints: None,
-        });
-        masks.push(m);
-    }
+    let all = observed_sequence(
+        &model,
+        &truth_shape,
+        &truth,
+        &cameras,
+        0.35,
+        3000,
+        0.005,
+        seed * 1_000_003,
+    )?;
     println!(
         "{frames} synthetic frames at 30 fps ({:.0} points, {:.0} rays per frame) made in {:.1} s",
-        frames_seen.iter().map(|f| f.point_count()).sum::<usize>() as f64 / frames as f64,
-        frames_seen.iter().map(|f| f.ray_count()).sum::<usize>() as f64 / frames as f64,
+        all.frames.iter().map(|f| f.point_count()).sum::<usize>() as f64 / frames as f64,
+        all.frames.iter().map(|f| f.ray_count()).sum::<usize>() as f64 / frames as f64,
         t.elapsed().as_secs_f64()
     );
     println!(
-        "frames | angle RMS, all (median DOF) tracking → global (°) | shape error tracking → global (%) | pipeline without global fit s | global fit s | global ms/frame | iterations"
+        "frames | joint error mean tracking → global (mm) | angle RMS, all (median DOF) tracking → global (°) | shape error tracking → global (%) | pipeline without global fit s | global fit s | global ms/frame | iterations"
     );
     for &n in &lengths {
         let sequence = ObservedSequence {
-            names: (0..n).map(|k| format!("{k:06}")).collect(),
-            frames: frames_seen[..n].to_vec(),
-            source: PointSource::Stereo,
-            cameras: cameras
-                .iter()
-                .enumerate()
-                .map(|(k, c)| {
-                    let (w, h) = (2.0 * c.k()[(0, 2)] + 1.0, 2.0 * c.k()[(1, 2)] + 1.0);
-                    (
-                        format!("{k}"),
-                        c.clone(),
-                        w.round() as u32,
-                        h.round() as u32,
-                    )
-                })
-                .collect(),
-            masks: masks[..n].to_vec(),
-            seen_from: Some(cameras[0].centre()),
+            names: all.names[..n].to_vec(),
+            frames: all.frames[..n].to_vec(),
+            masks: all.masks[..n].to_vec(),
+            cameras: all.cameras.clone(),
+            ..all.clone()
         };
         let tracking = reconstruct_sequence(
             &sequence,
@@ -153,8 +118,24 @@ fn main() -> anyhow::Result<()> {
                 * 100.0
         };
         let (before, after) = (angle_rms(&poses), angle_rms(&global_poses));
+        let joint_error = |poses: &[Pose], shape: &Shape| {
+            let (mut sum, mut count) = (0.0, 0usize);
+            for (p, q) in poses.iter().zip(&truth) {
+                let (a, b) = (
+                    PosedModel::new(&model, p, shape),
+                    PosedModel::new(&model, q, &truth_shape),
+                );
+                for j in 0..model.segments().len() {
+                    sum += (a.joint_position(j) - b.joint_position(j)).norm();
+                    count += 1;
+                }
+            }
+            sum / count.max(1) as f64 * 1e3
+        };
         println!(
-            "{n:>6} | {:.2} ({:.2}) → {:.2} ({:.2}) | {:>6.2} → {:<6.2} | {tracking_s:>8.1} | {global_s:>7.1} | {:>7.1} | {}",
+            "{n:>6} | {:.1} → {:.1} | {:.2} ({:.2}) → {:.2} ({:.2}) | {:>6.2} → {:<6.2} | {tracking_s:>8.1} | {global_s:>7.1} | {:>7.1} | {}",
+            joint_error(&poses, &tracking.shape),
+            joint_error(&global_poses, &global.shape),
             before.0,
             before.1,
             after.0,

@@ -1,4 +1,4 @@
-//! Reading a capture directory (DESIGN.md §6), the layout of EasyMocap / ZJU-MoCap:
+//! Reading a capture directory (docs/method.md §6), the layout of EasyMocap / ZJU-MoCap:
 //!
 //! ```text
 //! <capture>/intri.yml, extri.yml          cameras

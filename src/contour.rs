@@ -1,4 +1,4 @@
-//! Silhouette contours from foreground masks (paper §5.2, DESIGN.md §4); contours from
+//! Silhouette contours from foreground masks (paper §5.2, docs/method.md §4); contours from
 //! images, by an active contour, are in [`snake`].
 //!
 //! A mask pixel is foreground when its value is at least half the maximum (masks are

@@ -1,4 +1,4 @@
-//! The field of a posed model and its analytic derivatives (DESIGN.md §1–2, paper
+//! The field of a posed model and its analytic derivatives (docs/method.md §1–2, paper
 //! Eqs. 1–5).
 //!
 //! For segment `s` with world pose `(R_s, p_s)` and shape `D_s = diag(w, ℓ, w)`:
@@ -398,7 +398,7 @@ impl<'m> PosedModel<'m> {
         self.fill_slots(s, x, local, |slot, v| row[columns[slot]] += v);
     }
 
-    /// Calls `add(slot, ∂F_s/∂Θ_column)` for every term of the derivative (DESIGN §2);
+    /// Calls `add(slot, ∂F_s/∂Θ_column)` for every term of the derivative (docs/method.md §2);
     /// tied parameters receive several calls.
     #[inline(always)]
     fn fill_slots(
@@ -483,7 +483,7 @@ impl<'m> PosedModel<'m> {
         let scale = &self.segments[s].scale;
         self.model.primitives()[self.model.segments()[s].primitives.clone()]
             .iter()
-            .map(|m| m.radii.component_mul(scale).min())
+            .map(|m| m.radii().component_mul(scale).min())
             .fold(f64::INFINITY, f64::min)
     }
 

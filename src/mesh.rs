@@ -1,4 +1,4 @@
-//! Display meshes of the skin `max_s F_s = L` (DESIGN.md §1, "Display surface").
+//! Display meshes of the skin `max_s F_s = L` (docs/method.md §1, "Display surface").
 //!
 //! Each segment's level set `F_s = L` is extracted on its own regular grid (in the
 //! segment frame, so the grid follows the bone) with Naive Surface Nets from the
@@ -77,8 +77,8 @@ fn surface_box(posed: &PosedModel, s: usize) -> Option<(Vector3<f64>, Vector3<f6
     let mut hi = Vector3::repeat(f64::NEG_INFINITY);
     for m in &model.primitives()[range] {
         let half = m.cutoff_half_extents() * reach;
-        lo = lo.inf(&(m.centre - half).component_mul(&scale));
-        hi = hi.sup(&(m.centre + half).component_mul(&scale));
+        lo = lo.inf(&(m.centre() - half).component_mul(&scale));
+        hi = hi.sup(&(m.centre() + half).component_mul(&scale));
     }
     Some((lo, hi))
 }

@@ -1,4 +1,4 @@
-//! Ellipsoidal Gaussian metaballs (DESIGN.md §1, paper Eqs. 3–4), in the frame of their
+//! Ellipsoidal Gaussian metaballs (docs/method.md §1, paper Eqs. 3–4), in the frame of their
 //! segment after the segment's shape scaling has been undone.
 //!
 //! For a point `z = D_s⁻¹ y` (`y` in the segment frame, `D_s = diag(width, length, width)`):
@@ -25,11 +25,12 @@ pub const CUTOFF_D: f64 = 6.9;
 
 /// One ellipsoidal metaball: centre `c` (m), semi-axes `r` (m) and orientation `U`, all
 /// in its segment's frame at unit shape coefficients.
+/// Immutable: the fields the field evaluation caches (`A`, `b`) are derived from it.
 #[derive(Debug, Clone, PartialEq)]
 pub struct Metaball {
-    pub centre: Vector3<f64>,
-    pub radii: Vector3<f64>,
-    pub orientation: Rotation3<f64>,
+    centre: Vector3<f64>,
+    radii: Vector3<f64>,
+    orientation: Rotation3<f64>,
     /// `A = diag(1/r) Uᵀ`, so that `u = A z − b`.
     a: Matrix3<f64>,
     /// `b = A c`.
@@ -49,6 +50,21 @@ impl Metaball {
             a,
             b,
         }
+    }
+
+    /// Centre `c`, metres in the segment frame.
+    pub fn centre(&self) -> &Vector3<f64> {
+        &self.centre
+    }
+
+    /// Semi-axes `r`, metres.
+    pub fn radii(&self) -> &Vector3<f64> {
+        &self.radii
+    }
+
+    /// Orientation `U` in the segment frame.
+    pub fn orientation(&self) -> &Rotation3<f64> {
+        &self.orientation
     }
 
     /// `u = diag(1/r) Uᵀ (z − c)`.

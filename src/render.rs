@@ -215,12 +215,14 @@ pub fn silhouette(
 }
 
 /// The silhouettes (255 = body) of a posed model in several views `(camera, width,
-/// height)`: its skin is meshed once (8 mm grid) and rasterised through each camera.
+/// height)`: its skin is meshed once on a `voxel` grid (metres; 8 mm agrees with 4 mm to
+/// IoU 0.996) and rasterised through each camera.
 pub fn model_silhouettes(
     posed: &PosedModel,
     views: &[(&Camera, u32, u32)],
+    voxel: f64,
 ) -> Vec<image::GrayImage> {
-    let skin = crate::mesh::extract(posed, &crate::mesh::MeshOptions { voxel: 0.008 });
+    let skin = crate::mesh::extract(posed, &crate::mesh::MeshOptions { voxel });
     views
         .iter()
         .map(|(camera, w, h)| silhouette(&skin, *w, *h, |p| camera.project(p)))

@@ -1,5 +1,5 @@
 //! The kinematic skeleton: a tree of joints with rotational degrees of freedom, and its
-//! forward kinematics (DESIGN.md §1).
+//! forward kinematics (docs/method.md §1).
 //!
 //! Frames: every joint carries a rigid frame, `world_from_joint`, built top-down as
 //!

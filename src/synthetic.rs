@@ -82,7 +82,7 @@ pub fn sample_surface(
     for (s, seg) in model.segments().iter().enumerate() {
         let scale = posed.segment_scale(s);
         for m in &model.primitives()[seg.primitives.clone()] {
-            let r = m.radii.component_mul(&scale);
+            let r = m.radii().component_mul(&scale);
             owners.push((s, m));
             weights.push(r.x * r.y + r.y * r.z + r.x * r.z);
         }
@@ -100,7 +100,7 @@ pub fn sample_surface(
         }
         let (s, m) = owners[idx];
         let (rot, origin) = posed.segment_frame(s);
-        let start = Point3::from(origin + rot * m.centre.component_mul(&posed.segment_scale(s)));
+        let start = Point3::from(origin + rot * m.centre().component_mul(&posed.segment_scale(s)));
         if posed.field(&start).value <= LEVEL {
             continue;
         }
@@ -328,12 +328,12 @@ pub fn arm_sweep(model: &Model, frames: usize, flexion: f64) -> Option<Vec<Pose>
 }
 
 /// A smooth synthetic motion of `frames` frames at `fps`: every angle swings as
-/// `c + a sin(2π ν t + φ)` inside its limits (centre `c` drawn in the limits shrunk by
-/// the amplitude, amplitude `a` up to `max_amplitude` rad, frequency ν in 0.3–1.2 Hz,
-/// random phase), the root's unbounded rotations turn slowly (up to ±`max_amplitude`
-/// over the sequence) and the root sways by up to 5 cm. Angular speed is smooth, as
-/// the global fit's prior assumes of real motion; accelerations are those of a body
-/// that moves at walking pace.
+/// `c + a sin(2π ν t + φ)` (amplitude `a` up to `max_amplitude` rad, centre `c` up to
+/// `max_amplitude` from the rest pose, frequency ν in 0.3–1.2 Hz, random phase), clamped
+/// to its limits; the root's unbounded rotations turn slowly (up to ±`max_amplitude`
+/// over the sequence) and the root sways by up to 5 cm. Angular speed is smooth, as the
+/// global fit's prior assumes of real motion; the body stays near its rest pose, as a
+/// person walking or gesturing does.
 pub fn smooth_motion(
     model: &Model,
     rng: &mut impl Rng,
@@ -353,28 +353,18 @@ pub fn smooth_motion(
     let swings: Vec<Swing> = (0..layout.n_angles())
         .map(|k| {
             let i = layout.angle(k);
-            let (lo, hi) = (layout.lower()[i], layout.upper()[i]);
+            let bounded = layout.lower()[i].is_finite() && layout.upper()[i].is_finite();
             let frequency = rng.random_range(0.3..1.2);
-            let phase = rng.random_range(0.0..tau);
-            if !(lo.is_finite() && hi.is_finite()) {
-                return Swing {
-                    centre: rest.angles[k],
-                    amplitude: rng.random_range(0.0..=max_amplitude),
-                    frequency: frequency * 0.25,
-                    phase,
-                };
-            }
-            let amplitude = rng.random_range(0.0..=max_amplitude.min(0.45 * (hi - lo)));
-            let (clo, chi) = (lo + amplitude, hi - amplitude);
             Swing {
-                centre: if chi > clo {
-                    rng.random_range(clo..=chi)
-                } else {
-                    0.5 * (lo + hi)
-                },
-                amplitude,
-                frequency,
-                phase,
+                centre: rest.angles[k]
+                    + if bounded {
+                        rng.random_range(-max_amplitude..=max_amplitude)
+                    } else {
+                        0.0
+                    },
+                amplitude: rng.random_range(0.0..=max_amplitude),
+                frequency: if bounded { frequency } else { frequency * 0.25 },
+                phase: rng.random_range(0.0..tau),
             }
         })
         .collect();
@@ -435,4 +425,86 @@ pub fn pose_trial(
         cloud,
         start,
     }
+}
+
+/// A synthetic capture of `model` with `shape` moving through `poses` (one per frame):
+/// every frame has the noisy stereo points of a front pair (`cameras[0]` and a camera
+/// `baseline` m to its right; `points` samples, Gaussian noise `noise` m), their lines of
+/// sight from `cameras[0]`, and every camera's silhouette (contour rays and, to judge
+/// fits, the mask). Frames are drawn in parallel, frame `f` from the seed `seed + f`.
+#[allow(clippy::too_many_arguments)]
+pub fn observed_sequence(
+    model: &Model,
+    shape: &crate::pose::Shape,
+    poses: &[Pose],
+    cameras: &[crate::camera::Camera],
+    baseline: f64,
+    points: usize,
+    noise: f64,
+    seed: u64,
+) -> Result<crate::pipeline::ObservedSequence, crate::observation::ObservationError> {
+    use crate::contour::{ContourOptions, mask_contour_rays};
+    use crate::observation::{FrameObservations, PointCloud, SightLines};
+    use rand::SeedableRng;
+    use rayon::prelude::*;
+    let eye = cameras.first().map(|c| c.centre());
+    let frames: Vec<(FrameObservations, Vec<image::GrayImage>)> = poses
+        .par_iter()
+        .enumerate()
+        .map(|(f, pose)| {
+            let mut rng = rand::rngs::StdRng::seed_from_u64(seed.wrapping_add(f as u64));
+            let posed = PosedModel::new(model, pose, shape);
+            let (seen, masks) =
+                front_pair_observation(&posed, cameras, baseline, points, noise, &mut rng);
+            let mut silhouettes = Vec::new();
+            for (c, m) in cameras.iter().zip(&masks) {
+                if let Some(rays) = mask_contour_rays(c, m, &ContourOptions::default(), "mask")? {
+                    silhouettes.push(rays);
+                }
+            }
+            let free_space = match eye {
+                Some(eye) if !seen.is_empty() => {
+                    let step = seen.len().div_ceil(300).max(1);
+                    let chosen: Vec<Point3<f64>> = seen.iter().step_by(step).copied().collect();
+                    Some(SightLines::new(
+                        eye,
+                        &chosen,
+                        0.03,
+                        "synthetic lines of sight",
+                    )?)
+                }
+                _ => None,
+            };
+            Ok((
+                FrameObservations {
+                    points: Some(PointCloud::new(seen, "synthetic stereo")?),
+                    silhouettes,
+                    free_space,
+                    ..Default::default()
+                },
+                masks,
+            ))
+        })
+        .collect::<Result<_, crate::observation::ObservationError>>()?;
+    let (frames, masks): (Vec<_>, Vec<_>) = frames.into_iter().unzip();
+    Ok(crate::pipeline::ObservedSequence {
+        names: (0..poses.len()).map(|k| format!("{k:06}")).collect(),
+        frames,
+        source: crate::pipeline::PointSource::Stereo,
+        cameras: cameras
+            .iter()
+            .enumerate()
+            .map(|(k, c)| {
+                let (w, h) = (2.0 * c.k()[(0, 2)] + 1.0, 2.0 * c.k()[(1, 2)] + 1.0);
+                (
+                    format!("{k}"),
+                    c.clone(),
+                    w.round() as u32,
+                    h.round() as u32,
+                )
+            })
+            .collect(),
+        masks,
+        seen_from: eye,
+    })
 }

@@ -1,5 +1,5 @@
 //! Synthetic recovery: known bodies, sampled with noise and outliers, fitted from
-//! perturbed starts. What is asserted is what DESIGN.md §3 and the estimator's contract
+//! perturbed starts. What is asserted is what docs/method.md §3 and the estimator's contract
 //! promise; the figures are recorded in BENCHMARKS.md by `cargo run --release --example
 //! basin`.
 

@@ -195,6 +195,7 @@ fn image_contours_find_the_true_outline() {
     let predicted_masks = softcap::render::model_silhouettes(
         &posed,
         &views.iter().map(|v| (v.0, W, H)).collect::<Vec<_>>(),
+        0.008,
     );
     let one_px = ContourOptions {
         spacing: 1,

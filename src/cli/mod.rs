@@ -40,7 +40,11 @@ pub fn write_overlays(
         .zip(&loaded.images)
         .map(|(c, i)| (c, i.width(), i.height()))
         .collect();
-    let silhouettes = softcap::render::model_silhouettes(posed, &views);
+    let silhouettes = softcap::render::model_silhouettes(
+        posed,
+        &views,
+        softcap::pipeline::quality::SCORING_VOXEL,
+    );
     for (k, silhouette) in silhouettes.iter().enumerate() {
         let mask = loaded.masks.as_ref().and_then(|m| m.get(k));
         let img = softcap::render::overlay_outlines(&loaded.images[k], silhouette, mask);

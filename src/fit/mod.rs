@@ -1,5 +1,5 @@
 //! The estimator: shape and motion from observations by weighted, bounded
-//! Levenberg–Marquardt (DESIGN.md §3, paper §4).
+//! Levenberg–Marquardt (docs/method.md §3, paper §4).
 //!
 //! Parameters of a fit over `K` frames form one vector
 //!
@@ -17,9 +17,10 @@
 //! * the per-type normalisation of Eq. 6, `c_t = λ_t / G_t` with
 //!   `G_t = sqrt(Σᵢ ‖∇_Θ F(xᵢ)‖²)` over the free parameters, computed when a stage
 //!   starts, so that every type's share of the normal matrix has trace `λ_t²`
-//!   whatever its number of observations. (Dividing `G_t` by `n_t` as well, as written in
-//!   DESIGN.md, makes a type's share grow as `n_t²`: 12,000 stereo points then outweigh
-//!   900 silhouette rays 180 : 1 and the silhouettes change nothing; see BENCHMARKS.md.)
+//!   whatever its number of observations. (Dividing `G_t` by `n_t` as well, as the
+//!   paper's notation suggests, makes a type's share grow as `n_t²`: 12,000 stereo points
+//!   then outweigh 900 silhouette rays 180 : 1 and the silhouettes change nothing; see
+//!   docs/method.md §3.)
 //! * `ρ(r) = ½ r²`, or the Cauchy loss `½ σ² ln(1 + r²/σ²)` (solved as iteratively
 //!   reweighted least squares) where outliers would dominate the wide stage.
 //!

@@ -1,4 +1,4 @@
-//! Tracking: fit each frame's pose starting from the previous frame's (DESIGN.md §5.2,
+//! Tracking: fit each frame's pose starting from the previous frame's (docs/method.md §5,
 //! paper §5.1), with an optional constant-velocity prediction.
 //!
 //! Shape is held fixed; every frame is an independent pose-only fit of

@@ -421,8 +421,8 @@ fn build(ctx: &Ctx, file: FileModel) -> Result<Model, ModelError> {
                 rest_rotation_from_degrees(fp.rotation),
             );
             let half = m.cutoff_half_extents();
-            bound_min = bound_min.inf(&(m.centre - half));
-            bound_max = bound_max.sup(&(m.centre + half));
+            bound_min = bound_min.inf(&(m.centre() - half));
+            bound_max = bound_max.sup(&(m.centre() + half));
             primitives.push(m);
         }
         segments.push(Segment {

@@ -1,6 +1,6 @@
 //! The articulated soft object: a skeleton, the metaballs each segment carries, the
 //! shape coefficients that scale segments, and named presets of free parameters
-//! (DESIGN.md §1).
+//! (docs/method.md §1).
 //!
 //! A model is immutable data loaded from a file ([`Model::from_toml_file`]); a pose and a
 //! shape are flat vectors with the named layout of [`crate::pose::ParamLayout`], passed
@@ -144,7 +144,7 @@ impl Model {
     /// This model in a world whose up axis is `up` (`Y` or `Z`): the root's rest frame
     /// (and rest position) is turned so that the model's +y maps onto the world's `up`
     /// and its front (+z) onto world −y for a z-up world, as in the capture layouts of
-    /// DESIGN.md §6. Joint angles keep their meaning relative to the body.
+    /// docs/method.md §6. Joint angles keep their meaning relative to the body.
     pub fn with_up(&self, up: Axis) -> Model {
         let mut m = self.clone();
         let turn = match up {

@@ -1,4 +1,4 @@
-//! Observations: measurements that say where the skin `F = L` must be (DESIGN.md §3,
+//! Observations: measurements that say where the skin `F = L` must be (docs/method.md §3,
 //! paper §4).
 //!
 //! An observation set is one *type* of measurement (stereo 3-D points, silhouette rays,

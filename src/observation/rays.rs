@@ -1,4 +1,4 @@
-//! Silhouette rays (paper §4.2.2, DESIGN.md §3): lines of sight through contour pixels,
+//! Silhouette rays (paper §4.2.2, docs/method.md §3): lines of sight through contour pixels,
 //! which must graze the skin.
 //!
 //! For a ray `o + t v` (world frame, `v` unit), the observation's point is where the

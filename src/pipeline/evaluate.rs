@@ -22,6 +22,7 @@ use crate::contour::iou;
 use crate::field::PosedModel;
 use crate::mesh::{MeshOptions, TriMesh, distances_to_mesh, extract};
 use crate::model::Model;
+use crate::pipeline::quality::SCORING_VOXEL;
 use crate::pose::{Pose, Shape};
 use crate::primitive::LEVEL;
 use crate::render::model_silhouettes;
@@ -292,7 +293,7 @@ fn view_ious(posed: &PosedModel, capture: &Capture, name: &str) -> Result<Vec<f6
         .collect();
     Ok(masks
         .iter()
-        .zip(model_silhouettes(posed, &views))
+        .zip(model_silhouettes(posed, &views, SCORING_VOXEL))
         .map(|(m, s)| iou(m, &s))
         .collect())
 }

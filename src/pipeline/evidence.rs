@@ -1,5 +1,5 @@
 //! The evidence of a capture frame: what its images say about where the skin is
-//! (paper §4.2, DESIGN.md §4).
+//! (paper §4.2, docs/method.md §4).
 //!
 //! * **3-D points** from correlation stereo of the rig's nearly parallel camera pairs.
 //!   The pairs are chosen from the calibration (optical axes at most
@@ -37,6 +37,7 @@ use crate::contour::snake::{self, EdgeMap, SnakeOptions, outline_snaxels};
 use crate::contour::{ContourOptions, background_band, mask_contour_rays, rays_through};
 use crate::field::PosedModel;
 use crate::observation::{FrameObservations, PointCloud, Ray, RaySet, SightLines};
+use crate::pipeline::quality::SCORING_VOXEL;
 use crate::render::model_silhouettes;
 use crate::skeleton::Axis;
 use crate::stereo::subject::{Aim, SubjectOptions, isolate_subject, rig_aim};
@@ -596,7 +597,7 @@ pub fn image_contours(
         .iter()
         .map(|(c, i)| (*c, i.width(), i.height()))
         .collect();
-    let silhouettes = model_silhouettes(predicted, &sizes);
+    let silhouettes = model_silhouettes(predicted, &sizes, SCORING_VOXEL);
     views
         .iter()
         .zip(&silhouettes)

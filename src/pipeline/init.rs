@@ -345,6 +345,12 @@ pub struct InitOptions {
     /// Measured over six captures (BENCHMARKS.md): 0.9 better than 1.0 on five. Default
     /// 0.9.
     pub start_scale: f64,
+    /// Search each limb's posture among those of the model's named poses before a
+    /// finalist's full fit ([`limb_chains`]). Default true.
+    pub limb_search: bool,
+    /// The limb search's fit of one limb. Default: wide stages on every 4th observation
+    /// (at most 15 iterations), then `F − L` (at most 10).
+    pub limb: FitOptions,
 }
 
 impl Default for InitOptions {
@@ -375,6 +381,12 @@ impl Default for InitOptions {
             contender_margin: 0.15,
             lost_ratio: 0.8,
             start_scale: 0.9,
+            limb_search: true,
+            limb: FitOptions {
+                stages: vec![wide(None, 15, 4), Stage::field(10)],
+                restarts: 0,
+                ..FitOptions::default()
+            },
         }
     }
 }
@@ -529,11 +541,30 @@ pub fn initialize(
         }
     }
     let mut candidates: Vec<(Candidate, f64)> = Vec::new();
+    let limbs = limb_chains(model);
+    let configurations = limb_configurations(model, &limbs);
     for &i in &finalists {
+        // Each limb on its own: the limb postures of the model's named poses, kept where
+        // they agree better (limbs barely interact, so four searches stand in for every
+        // combination of them).
+        let start = if frame.clicks.is_none() && options.limb_search {
+            refine_limbs(
+                model,
+                frame,
+                &sets,
+                &tried[i].1,
+                &shape,
+                &limbs,
+                &configurations,
+                options,
+            )
+        } else {
+            tried[i].1.clone()
+        };
         let (pose, fitted_shape, fit) = fit_frame(
             model,
             &sets,
-            &tried[i].1,
+            &start,
             &shape,
             None,
             frame.shape.is_none(),
@@ -578,6 +609,118 @@ pub fn initialize(
         candidates,
         hypotheses: tried.into_iter().map(|(h, _)| h).collect(),
     })
+}
+
+/// The limbs of a skeleton: the chains of joints that start at a child of a joint with
+/// several children and branch no further (arms from the clavicle, legs, the neck and
+/// head, a tail), each as joint indices from its first joint down.
+pub fn limb_chains(model: &Model) -> Vec<Vec<usize>> {
+    let joints = model.skeleton().joints();
+    let children = |j: usize| -> Vec<usize> {
+        (0..joints.len())
+            .filter(|&c| joints[c].parent == Some(j))
+            .collect()
+    };
+    let mut limbs = Vec::new();
+    for (j, _) in joints.iter().enumerate() {
+        let kids = children(j);
+        if kids.len() < 2 {
+            continue;
+        }
+        for &first in &kids {
+            let mut chain = vec![first];
+            loop {
+                let next = children(*chain.last().expect("non-empty"));
+                match next.as_slice() {
+                    [only] => chain.push(*only),
+                    [] => break,
+                    _ => {
+                        chain.clear();
+                        break;
+                    }
+                }
+            }
+            if !chain.is_empty() {
+                limbs.push(chain);
+            }
+        }
+    }
+    limbs
+}
+
+/// Per limb, the distinct postures (angle index, radians) its joints take in the
+/// model's named poses, the rest pose first.
+fn limb_configurations(model: &Model, limbs: &[Vec<usize>]) -> Vec<Vec<Vec<(usize, f64)>>> {
+    let joints = model.skeleton().joints();
+    let poses: Vec<Pose> = std::iter::once(model.rest_pose())
+        .chain(model.pose_names().filter_map(|n| model.named_pose(n)))
+        .collect();
+    limbs
+        .iter()
+        .map(|chain| {
+            let angles: Vec<usize> = chain
+                .iter()
+                .flat_map(|&j| (0..joints[j].dofs.len()).map(move |k| joints[j].first_angle + k))
+                .collect();
+            let mut configs: Vec<Vec<(usize, f64)>> = Vec::new();
+            for pose in &poses {
+                let c: Vec<(usize, f64)> = angles.iter().map(|&a| (a, pose.angles[a])).collect();
+                if !configs
+                    .iter()
+                    .any(|o| o.iter().zip(&c).all(|(x, y)| (x.1 - y.1).abs() < 1e-9))
+                {
+                    configs.push(c);
+                }
+            }
+            configs
+        })
+        .collect()
+}
+
+/// `pose` with each limb, in turn, set to every posture of `configurations` and fitted
+/// briefly (that limb only); a posture is kept when the frame then agrees better.
+#[allow(clippy::too_many_arguments)]
+fn refine_limbs(
+    model: &Model,
+    frame: &InitFrame,
+    sets: &[&dyn crate::observation::ObservationSet],
+    pose: &Pose,
+    shape: &Shape,
+    limbs: &[Vec<usize>],
+    configurations: &[Vec<Vec<(usize, f64)>>],
+    options: &InitOptions,
+) -> Pose {
+    let layout = model.layout();
+    let mut best = pose.clone();
+    let mut best_score = frame
+        .judge
+        .agreement(&PosedModel::new(model, &best, shape))
+        .score();
+    for (chain, configs) in limbs.iter().zip(configurations) {
+        if configs.len() < 2 {
+            continue;
+        }
+        let free: Vec<usize> = configs[0].iter().map(|&(a, _)| layout.angle(a)).collect();
+        let current = best.clone();
+        for config in configs {
+            let mut trial = current.clone();
+            for &(a, v) in config {
+                trial.angles[a] = v;
+            }
+            trial.clamp_to_limits(layout);
+            let (fitted, _) = fit_pose(model, sets, &trial, shape, Some(&free), &options.limb);
+            let score = frame
+                .judge
+                .agreement(&PosedModel::new(model, &fitted, shape))
+                .score();
+            if score > best_score + 1e-6 {
+                best = fitted;
+                best_score = score;
+            }
+        }
+        let _ = chain;
+    }
+    best
 }
 
 /// The body's facing: the horizontal direction it faces, from its left and right joints

@@ -1,4 +1,4 @@
-//! The capture pipeline (DESIGN.md §5, paper §5): shape and motion of a body from a
+//! The capture pipeline (docs/method.md §5, paper §5): shape and motion of a body from a
 //! sequence of frames.
 //!
 //! [`reconstruct`] runs it on a capture folder; [`reconstruct_sequence`] on any
@@ -646,7 +646,8 @@ pub fn reconstruct_sequence(
             masks,
             w.evidence.observations.points.as_ref(),
             options.trust.inlier_distance,
-        );
+        )
+        .with_voxel(quality::SCORING_VOXEL);
         let agreement = judge.agreement(&posed);
         let mut flags = quality::flags(&agreement, &cameras, &options.trust);
         if w.evidence.observations.sets().is_empty() {

@@ -131,7 +131,15 @@ pub struct Judge<'a> {
     inlier_distance: f64,
     /// Judge the inliers on every this-many-th point.
     stride: usize,
+    /// Grid of the model's skin for its silhouettes, metres.
+    voxel: f64,
 }
+
+/// The skin grid of a [`Judge`] that ranks candidates: 1.2 cm silhouettes agree with
+/// 4 mm ones to IoU 0.99 in a third of the time of the 8 mm grid used to score results.
+pub const RANKING_VOXEL: f64 = 0.012;
+/// The skin grid of a [`Judge`] that scores a result (IoU 0.996 against a 4 mm grid).
+pub const SCORING_VOXEL: f64 = 0.008;
 
 /// Radius (pixels) of each point's disk in a point mask.
 const POINT_MASK_RADIUS: i64 = 3;
@@ -162,7 +170,14 @@ impl<'a> Judge<'a> {
             points,
             inlier_distance,
             stride,
+            voxel: RANKING_VOXEL,
         }
+    }
+
+    /// The same judge with silhouettes meshed on a `voxel` grid (metres).
+    pub fn with_voxel(mut self, voxel: f64) -> Judge<'a> {
+        self.voxel = voxel;
+        self
     }
 
     /// Whether the IoUs are against real masks (not point masks).
@@ -236,7 +251,7 @@ impl<'a> Judge<'a> {
 
     /// The agreement of `posed` with the frame.
     pub fn agreement(&self, posed: &PosedModel) -> Agreement {
-        let silhouettes = model_silhouettes(posed, &self.views);
+        let silhouettes = model_silhouettes(posed, &self.views, self.voxel);
         let iou = silhouettes
             .iter()
             .zip(&self.masks)

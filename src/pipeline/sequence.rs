@@ -195,6 +195,7 @@ impl Sequence for CaptureSequence<'_> {
 
 /// Frames whose observations are already made (scans, synthetic frames): the same for
 /// every prediction. Views and masks, when given, judge the fits.
+#[derive(Clone)]
 pub struct ObservedSequence {
     pub names: Vec<String>,
     pub frames: Vec<FrameObservations>,

@@ -1,4 +1,4 @@
-//! Weighted, bounded Levenberg–Marquardt (DESIGN.md §3, "Solver").
+//! Weighted, bounded Levenberg–Marquardt (docs/method.md §3, "Solver").
 //!
 //! The solver knows nothing about bodies or cameras. A [`Problem`] supplies the cost
 //! `½ Σ rᵢ²` with the Gauss–Newton normal equations `H = JᵀJ`, `g = Jᵀr` over a chosen
