@@ -131,34 +131,70 @@ pub fn outer_contour(mask: &GrayImage, options: &ContourOptions) -> Vec<Point2<f
 /// silhouette, thinned: lines of sight that must miss the body.
 pub fn background_band(mask: &GrayImage, options: &ContourOptions) -> Vec<Point2<f64>> {
     let (w, h) = mask.dimensions();
-    let band = options.background_band as i64;
-    // Distance to the nearest foreground pixel, by two 1-D passes of a max filter.
-    let fg: Vec<bool> = (0..h)
+    let fg = foreground(mask);
+    let near = dilate(&fg, w, h, options.background_band);
+    let pixels = (0..h)
+        .flat_map(|y| (0..w).map(move |x| (x, y)))
+        .filter(|&(x, y)| {
+            let i = (y * w + x) as usize;
+            near[i] && !fg[i]
+        })
+        .collect();
+    thin(pixels, options.spacing, w)
+}
+
+/// Pixels (one every `spacing`) where `model` (a posed model's silhouette, 255 = body)
+/// covers background of `mask` farther than `margin` pixels from any of the mask's
+/// foreground: where the model stands outside the observed silhouette. Empty when the
+/// two differ in size.
+pub fn model_outside_mask(
+    mask: &GrayImage,
+    model: &GrayImage,
+    margin: u32,
+    spacing: u32,
+) -> Vec<Point2<f64>> {
+    let (w, h) = mask.dimensions();
+    if model.dimensions() != (w, h) {
+        return Vec::new();
+    }
+    let near = dilate(&foreground(mask), w, h, margin);
+    let pixels = (0..h)
+        .flat_map(|y| (0..w).map(move |x| (x, y)))
+        .filter(|&(x, y)| is_fg(model, x, y) && !near[(y * w + x) as usize])
+        .collect();
+    thin(pixels, spacing, w)
+}
+
+/// The foreground of `mask`, row-major.
+fn foreground(mask: &GrayImage) -> Vec<bool> {
+    let (w, h) = mask.dimensions();
+    (0..h)
         .flat_map(|y| (0..w).map(move |x| (x, y)))
         .map(|(x, y)| is_fg(mask, x, y))
-        .collect();
+        .collect()
+}
+
+/// `fg` (row-major, `w` × `h`) grown by `band` pixels in the chessboard metric, by two
+/// 1-D passes of a max filter.
+fn dilate(fg: &[bool], w: u32, h: u32, band: u32) -> Vec<bool> {
+    let (w, h, band) = (w as i64, h as i64, band as i64);
     let mut rows = vec![false; fg.len()];
-    for y in 0..h as i64 {
-        for x in 0..w as i64 {
+    for y in 0..h {
+        for x in 0..w {
             let lo = (x - band).max(0);
-            let hi = (x + band).min(w as i64 - 1);
-            rows[(y * w as i64 + x) as usize] = (lo..=hi).any(|k| fg[(y * w as i64 + k) as usize]);
+            let hi = (x + band).min(w - 1);
+            rows[(y * w + x) as usize] = (lo..=hi).any(|k| fg[(y * w + k) as usize]);
         }
     }
-    let mut pixels = Vec::new();
-    for y in 0..h as i64 {
-        for x in 0..w as i64 {
-            if fg[(y * w as i64 + x) as usize] {
-                continue;
-            }
+    let mut out = vec![false; fg.len()];
+    for y in 0..h {
+        for x in 0..w {
             let lo = (y - band).max(0);
-            let hi = (y + band).min(h as i64 - 1);
-            if (lo..=hi).any(|k| rows[(k * w as i64 + x) as usize]) {
-                pixels.push((x as u32, y as u32));
-            }
+            let hi = (y + band).min(h - 1);
+            out[(y * w + x) as usize] = (lo..=hi).any(|k| rows[(k * w + x) as usize]);
         }
     }
-    thin(pixels, options.spacing, w)
+    out
 }
 
 /// The silhouette rays of one view: the lines of sight through the outer contour of
@@ -233,6 +269,27 @@ mod tests {
         assert!(c.len() > 100 && c.len() < 180, "{}", c.len());
         let thinned = outer_contour(&ring(), &ContourOptions::default());
         assert!(thinned.len() < c.len() / 2);
+    }
+
+    #[test]
+    fn model_outside_mask_finds_only_what_sticks_out_beyond_the_margin() {
+        // The mask: a square 20..40; the model: the same square plus an arm 40..60 in x.
+        let square = |x: u32, y: u32| (20..40).contains(&x) && (20..40).contains(&y);
+        let mask = GrayImage::from_fn(64, 64, |x, y| Luma([if square(x, y) { 255 } else { 0 }]));
+        let model = GrayImage::from_fn(64, 64, |x, y| {
+            let arm = (40..60).contains(&x) && (28..32).contains(&y);
+            Luma([if square(x, y) || arm { 255 } else { 0 }])
+        });
+        let out = model_outside_mask(&mask, &model, 3, 1);
+        // The arm beyond 3 px of the square: x in 43..60, y in 28..32.
+        assert_eq!(out.len(), 17 * 4);
+        assert!(
+            out.iter()
+                .all(|p| p.x >= 43.0 && (28.0..32.0).contains(&p.y))
+        );
+        assert!(model_outside_mask(&mask, &mask, 0, 1).is_empty());
+        let small = GrayImage::new(8, 8);
+        assert!(model_outside_mask(&mask, &small, 3, 1).is_empty());
     }
 
     #[test]

@@ -8,6 +8,30 @@
 //! Units: metres and radians everywhere inside the library; model files state limits
 //! and rest orientations in degrees. Camera conventions are OpenCV's (x right, y down,
 //! z forward; extrinsics map world → camera).
+//!
+//! The library's entry point is [`reconstruct`]: a capture folder and a body model in,
+//! the body's shape and every frame's pose out, each frame trusted or flagged with its
+//! reasons. Every policy is a field of [`CaptureOptions`], whose `Default` is what
+//! `softcap capture` runs.
+//!
+//! ```no_run
+//! use softcap::{CaptureOptions, Progress, capture::Capture, model::Model, reconstruct};
+//!
+//! let capture = Capture::open(std::path::Path::new("my_capture"))?;
+//! let model = Model::human();
+//! let result = reconstruct(&capture, &model, &CaptureOptions::default(), &mut |p| {
+//!     if let Progress::Step { stage, frame, .. } = p {
+//!         eprintln!("{stage:?} {frame}");
+//!     }
+//! })?;
+//! for frame in &result.frames {
+//!     println!("{} trusted: {}", frame.name, frame.trusted());
+//! }
+//! # Ok::<(), Box<dyn std::error::Error>>(())
+//! ```
+//!
+//! The method, with every formula the code names, is in `docs/method.md`; the result
+//! files in `docs/results.md`.
 
 pub mod calib;
 pub mod camera;
@@ -28,3 +52,5 @@ pub mod skeleton;
 pub mod solver;
 pub mod stereo;
 pub mod synthetic;
+
+pub use pipeline::{CaptureOptions, Progress, Reconstruction, reconstruct};

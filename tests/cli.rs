@@ -403,3 +403,23 @@ fn bad_initialization_files_name_the_file_and_the_problem() {
         assert!(!err.contains("panicked"), "{what}: {err}");
     }
 }
+
+/// The README's first command: the demo runs end to end, the capture pipeline recovers
+/// its synthetic capture (the demo exits non-zero when not), and its result reads back.
+#[test]
+fn demo_recovers_its_synthetic_capture() {
+    let dir = tmp("demo");
+    let out = softcap(&["demo", "-o", dir.to_str().unwrap()]);
+    assert!(
+        out.status.success(),
+        "{}\n{}",
+        String::from_utf8_lossy(&out.stdout),
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let result =
+        softcap::io::result::read_result(&dir.join("synthetic_capture").join("result.json"))
+            .unwrap();
+    assert_eq!(result.frames.len(), 12);
+    assert!(result.frames.iter().all(|f| f.trusted));
+    assert!(dir.join("human_rest.ply").is_file());
+}

@@ -77,7 +77,9 @@ fn predicted_body_bounds_replace_masks() {
     let bounds: Vec<_> = rig
         .pairs()
         .iter()
-        .map(|(_, _, rect)| rect.bounds_from_points(&samples, 0.02, 2))
+        .map(|(_, _, rect)| {
+            rect.bounds_from_points(&samples, &softcap::stereo::DepthMargin::symmetric(0.02), 2)
+        })
         .collect();
     let options = CloudOptions {
         use_masks: false,

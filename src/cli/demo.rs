@@ -119,129 +119,108 @@ pub fn run(args: DemoArgs) -> anyhow::Result<()> {
     Ok(())
 }
 
-/// Shape and motion from synthetic scans: a body of unknown proportions (every length
-/// and width 8 % off the model's) moves through five poses; a joint shape-and-pose fit
-/// on the first frame's neighbourhood, then tracking, then the errors against the truth.
+/// The main job on a built-in synthetic capture: a body of unknown proportions (every
+/// length and width 8 % off the model's, in random directions) walks through a smooth
+/// random motion in front of four cameras; each frame has the noisy stereo points of a
+/// front pair, their lines of sight and every camera's silhouette. [`reconstruct_sequence`]
+/// — what `softcap capture` runs — initializes it automatically, tracks it and fits shape
+/// and motion globally; the result is written as `softcap capture` writes it and scored
+/// against the truth.
 fn synthetic_fit(out: &std::path::Path, rng: &mut StdRng) -> anyhow::Result<()> {
-    use softcap::fit::track::{TrackOptions, track};
-    use softcap::fit::{FitOptions, Frame, SequenceLayout, fit};
-    use softcap::observation::{ObservationSet, PointCloud};
-    use softcap::pose::Pose;
+    use nalgebra::Point3;
+    use rand::Rng;
+    use softcap::io::result::{ResultFile, write_result};
+    use softcap::pipeline::{CaptureOptions, Progress, reconstruct_sequence};
+    use softcap::pose::Shape;
 
+    const FRAMES: usize = 12;
     let model = Model::human();
     let layout = model.layout();
-    println!("== synthetic capture: shape and motion of a human whose proportions are unknown");
-    let mut truth_shape = model.neutral_shape();
-    for (k, c) in truth_shape.coefficients.iter_mut().enumerate() {
-        *c = if k % 2 == 0 { 1.08 } else { 0.92 };
-    }
-    let a = synthetic::random_pose(&model, rng, 0.5, 0.0);
-    let b = synthetic::random_pose(&model, rng, 0.5, 0.0);
-    let poses: Vec<Pose> = (0..5)
-        .map(|k| {
-            let t = k as f64 / 12.0;
-            let mut p = a.clone();
-            for (x, y) in p.angles.iter_mut().zip(&b.angles) {
-                *x += t * (y - *x);
-            }
-            p
-        })
-        .collect();
-    let clouds: Vec<PointCloud> = poses
-        .iter()
-        .map(|p| {
-            let posed = PosedModel::new(&model, p, &truth_shape);
-            let (points, _) = synthetic::noisy_cloud(&posed, 4000, 0.003, 0.05, 0.1, rng);
-            PointCloud::new(points, "synthetic")
-        })
-        .collect::<Result<_, _>>()?;
-    ply::write_points(&out.join("synthetic_frame0.ply"), clouds[0].points())?;
-
-    // Shape and pose on frames 0, 2 and 4 together, from the model's own shape and
-    // poses 5° off.
-    let keys = [0, 2, 4];
-    let seq = SequenceLayout::new(&model, keys.len());
-    let starts: Vec<Vec<f64>> = keys
-        .iter()
-        .map(|&k| {
-            synthetic::perturb_pose(&model, &poses[k], rng, 5f64.to_radians(), 0.02)
-                .to_params(&model.neutral_shape())
-        })
-        .collect();
-    let frames: Vec<Frame> = keys
-        .iter()
-        .map(|&k| Frame {
-            observations: vec![&clouds[k]],
-        })
-        .collect();
-    let t = Instant::now();
-    let all: Vec<usize> = (0..seq.len()).collect();
-    let joint = fit(
-        &model,
-        &frames,
-        &seq.assemble(&starts),
-        &all,
-        &FitOptions::default(),
+    println!(
+        "== synthetic capture: {FRAMES} frames of a walking human whose proportions are unknown, four cameras"
     );
-    let (first, shape) = Pose::from_params(layout, &seq.frame_params(&joint.params, 0));
-    let errors: Vec<f64> = shape
+    let truth_shape = Shape {
+        coefficients: (0..layout.shape_len())
+            .map(|_| if rng.random_bool(0.5) { 1.08 } else { 0.92 })
+            .collect(),
+    };
+    let truth = synthetic::smooth_motion(&model, rng, FRAMES, 30.0, 20f64.to_radians());
+    let cameras = synthetic::ring_cameras(4, 3.0, 0.3, Point3::new(0.0, 0.95, 0.0))?;
+    let seed = rng.random::<u64>();
+    let sequence = synthetic::observed_sequence(
+        &model,
+        &truth_shape,
+        &truth,
+        &cameras,
+        0.35,
+        3000,
+        0.005,
+        seed,
+    )?;
+    let mut progress = |p: Progress| match p {
+        Progress::Stage { stage, steps } => println!("   {stage} ({steps} step(s))"),
+        Progress::Note(n) => println!("   note: {n}"),
+        Progress::Step { .. } => {}
+    };
+    let t = Instant::now();
+    let result =
+        reconstruct_sequence(&sequence, &model, &CaptureOptions::default(), &mut progress)?;
+    let seconds = t.elapsed().as_secs_f64();
+    let dir = out.join("synthetic_capture");
+    write_result(&dir.join("result.json"), &ResultFile::new(&model, &result))?;
+    let mut errors = Vec::new();
+    for (frame, pose) in result.frames.iter().zip(&truth) {
+        let fitted = PosedModel::new(&model, &frame.pose, &result.shape);
+        let true_body = PosedModel::new(&model, pose, &truth_shape);
+        let mean = (0..model.skeleton().joints().len())
+            .map(|j| (fitted.joint_position(j) - true_body.joint_position(j)).norm())
+            .sum::<f64>()
+            / model.skeleton().joints().len() as f64;
+        errors.push(mean * 1e3);
+        pose_io::write_pose(
+            &dir.join("poses").join(format!("{}.json", frame.name)),
+            &model,
+            &frame.pose,
+            &result.shape,
+        )?;
+    }
+    let mut shape_errors: Vec<f64> = result
+        .shape
         .coefficients
         .iter()
         .zip(&truth_shape.coefficients)
         .map(|(f, t)| (f / t - 1.0).abs() * 100.0)
         .collect();
-    let mut sorted = errors.clone();
-    sorted.sort_by(f64::total_cmp);
+    shape_errors.sort_by(f64::total_cmp);
+    let median_shape = shape_errors
+        .get(shape_errors.len() / 2)
+        .copied()
+        .unwrap_or(0.0);
+    let worst_shape = shape_errors.last().copied().unwrap_or(0.0);
+    let mean_error = errors.iter().sum::<f64>() / errors.len().max(1) as f64;
+    let worst = errors.iter().copied().fold(0.0, f64::max);
+    let flagged = result.flagged().count();
     println!(
-        "   shape fit (3 frames, 4,000 points each, 3 mm noise, 5 % outliers): {} iterations, {:.0} ms; coefficient errors median {:.2} %, worst {:.2} % ({})",
-        joint.iterations(),
-        t.elapsed().as_secs_f64() * 1e3,
-        sorted[sorted.len() / 2],
-        sorted[sorted.len() - 1],
-        layout.names()[layout.pose_len()
-            + errors
-                .iter()
-                .position(|e| *e == sorted[sorted.len() - 1])
-                .unwrap_or(0)]
+        "   joint centres against the truth: mean {mean_error:.1} mm, worst frame {worst:.1} mm; shape coefficients off the truth by {median_shape:.1} % (median), {worst_shape:.1} % (worst; the model starts 8 % off); {flagged} of {FRAMES} frames flagged"
     );
-    let observations: Vec<Vec<&dyn ObservationSet>> = clouds
-        .iter()
-        .map(|c| vec![c as &dyn ObservationSet])
-        .collect();
-    let t = Instant::now();
-    let tracked = track(
-        &model,
-        &shape,
-        &observations,
-        &first,
-        &TrackOptions::default(),
-        |_, _| {},
+    println!(
+        "   time per frame: {} ({seconds:.1} s in all)",
+        result.timings.per_frame(result.frames.len())
     );
-    let per_frame = t.elapsed().as_secs_f64() * 1e3 / tracked.len() as f64;
-    for (k, (f, truth)) in tracked.iter().zip(&poses).enumerate() {
-        let root = (f.pose.translation - truth.translation).norm() * 1e3;
-        let knee = model.layout().index_of("l_shin.x").map_or(0.0, |i| {
-            (f.pose.angles[i - 3] - truth.angles[i - 3]).to_degrees()
-        });
-        println!(
-            "   frame {k}: root error {root:.1} mm, left knee error {knee:+.2}°, {:.0} % of points within 2 cm, {} iterations",
-            f.fit.inlier_fraction[0] * 100.0,
-            f.fit.iterations()
-        );
-        pose_io::write_pose(
-            &out.join(format!("synthetic_fit_{k}.json")),
+    if let Some(first) = result.frames.first() {
+        super::model::write_picture(
             &model,
-            &f.pose,
-            &shape,
+            &first.pose,
+            &result.shape,
+            &dir.join("frame0.png"),
+            600,
         )?;
     }
-    println!("   tracking: {per_frame:.0} ms per frame");
-    super::model::write_picture(
-        &model,
-        &tracked[0].pose,
-        &shape,
-        &out.join("synthetic_fit_0.png"),
-        600,
-    )?;
+    println!("   result in {}", dir.join("result.json").display());
+    anyhow::ensure!(
+        flagged == 0 && mean_error < 50.0,
+        "the demo capture was not recovered ({flagged} frames flagged, joint error {mean_error:.1} mm): see {}",
+        dir.join("result.json").display()
+    );
     Ok(())
 }

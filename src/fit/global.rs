@@ -25,8 +25,12 @@ use crate::solver::LmOptions;
 pub struct GlobalOptions {
     /// The solve. Default: `F − L` under a Cauchy loss (σ = 0.25) on every 4th
     /// observation (at most 8 iterations), then on every observation (at most 6), with
-    /// the smoothness prior at 1e-2 and weak pose and shape priors at 1e-3 (all relative
-    /// to the data, see [`FitOptions`]).
+    /// the smoothness prior at 1e-2, a weak pose prior at 1e-3 and a shape prior at 1e-1
+    /// (all relative to the data, see [`FitOptions`]). The shape prior holds the shape
+    /// near the initialization's: measured on three captures (BENCHMARKS.md), at 1e-3
+    /// the sequence's frontal evidence let the body grow where no camera sees it (skin
+    /// → truth 17.5 → 34.3 mm and a lower held-out IoU in 28 of 30 frames on one of
+    /// them), at 1e-1 no capture lost held-out IoU.
     pub fit: FitOptions,
     /// Parameters of the model's one-frame pose layout to fit in every frame; every pose
     /// parameter when `None` (e.g. a preset's pose part).
@@ -50,7 +54,7 @@ impl Default for GlobalOptions {
             fit: FitOptions {
                 stages: vec![stage(4, 8), stage(1, 6)],
                 prior_stiffness: 1e-3,
-                shape_prior_stiffness: 1e-3,
+                shape_prior_stiffness: 1e-1,
                 smoothness: 1e-2,
                 restarts: 0,
                 inlier_subsample: 4,

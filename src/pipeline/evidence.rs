@@ -6,8 +6,9 @@
 //!   [`EvidenceOptions::max_pair_angle`] apart) and rectified once per capture. The
 //!   disparity search is bounded by geometry, never by a constant: with a predicted body
 //!   (the previous frame's fit) each pixel searches only the disparities of the
-//!   predicted skin there, widened by [`EvidenceOptions::prediction_margin`] (paper
-//!   §4.2.1: fewer false matches, and windows at the body's depth); without one, the
+//!   predicted skin there (paper §4.2.1: fewer false matches, and windows at the body's
+//!   depth), widened by [`EvidenceOptions::prediction_margin`] behind it and
+//!   [`EvidenceOptions::prediction_reach`] in front of it; without one, the
 //!   depths come from where the masks' lines of sight meet (or where the rig is aimed)
 //!   plus and minus the body's size, or, for a parallel rig without masks, from the
 //!   image size: a body of the model's size fills between twice and an eighth of the
@@ -19,6 +20,10 @@
 //!   masks, through the contour an active contour finds in the image around the
 //!   predicted model ([`image_contours`]), edges whose stereo depth disagrees with the
 //!   body's rejected.
+//! * **Background rays** where the predicted model stands outside a mask
+//!   ([`EvidenceOptions::outside_margin`]): they must miss the body.
+//! * **Lines of sight** to the stereo points ([`EvidenceOptions::free_space_lines`]):
+//!   nothing of the body lies between a camera and what it sees.
 //!
 //! Without masks, stereo sees the whole scene and the subject is cut out of it
 //! ([`isolate_subject`]).
@@ -29,19 +34,21 @@ use image::{GrayImage, RgbImage};
 use nalgebra::{Point2, Point3, Vector3};
 
 use super::PipelineError;
-use crate::calib::Calibration;
+use crate::calib::{Calibration, NamedCamera};
 use crate::camera::Camera;
 use crate::capture::{Capture, Frame};
 use crate::contour::hull::{HullOptions, masks_centre, visual_hull_surface};
 use crate::contour::snake::{self, EdgeMap, SnakeOptions, outline_snaxels};
-use crate::contour::{ContourOptions, background_band, mask_contour_rays, rays_through};
+use crate::contour::{
+    ContourOptions, background_band, mask_contour_rays, model_outside_mask, rays_through,
+};
 use crate::field::PosedModel;
 use crate::observation::{FrameObservations, PointCloud, Ray, RaySet, SightLines};
 use crate::pipeline::quality::SCORING_VOXEL;
 use crate::render::model_silhouettes;
 use crate::skeleton::Axis;
 use crate::stereo::subject::{Aim, SubjectOptions, isolate_subject, rig_aim};
-use crate::stereo::{CloudOptions, DisparityBounds, StereoRig};
+use crate::stereo::{CloudOptions, DepthMargin, DisparityBounds, StereoRig};
 
 /// Where a frame's silhouette contours come from.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
@@ -100,6 +107,13 @@ pub struct EvidenceOptions {
     /// Depth margin around the predicted skin for the disparity search, metres.
     /// Default 0.15.
     pub prediction_margin: f64,
+    /// How far in front of the predicted skin (towards the camera) the search still
+    /// looks, as a fraction of the body's size: a limb that moved towards the cameras,
+    /// or that tracking placed against the trunk while it is in front of it, is found
+    /// again — searched only around the prediction, a lost limb would never be. With
+    /// masks, pixels of the mask that the prediction misses search the predicted body's
+    /// whole depth range widened the same way. Default 0.3.
+    pub prediction_reach: f64,
     /// Cameras whose optical axes differ by more than this (radians) are not paired
     /// for correlation stereo (windows assume nearly parallel views). Default 25°.
     pub max_pair_angle: f64,
@@ -115,6 +129,17 @@ pub struct EvidenceOptions {
     pub background_band: u32,
     /// Default 8.
     pub background_spacing: u32,
+    /// With masks and a prediction: where the predicted model covers background more
+    /// than this many pixels from the silhouette (one pixel every `outside_spacing`, at
+    /// most `outside_max` per view), rays that must miss the body. A limb that tracking
+    /// let wander out of the silhouette — where no contour ray is near and, in frontal
+    /// views, no stereo point either — is pushed back in; a model inside its silhouettes
+    /// gets none. `None` turns them off. Default `Some(3)`.
+    pub outside_margin: Option<u32>,
+    /// Default 4.
+    pub outside_spacing: u32,
+    /// Default 400.
+    pub outside_max: usize,
     /// Lines of sight from the reference camera to this many of the stereo points (evenly
     /// chosen) must not pass through the body ([`SightLines`]): stereo sees one side of
     /// the body, and without them a body standing in front of the points, their surface
@@ -137,11 +162,15 @@ impl Default for EvidenceOptions {
             contour: ContourOptions::default(),
             image_contours: ImageContourOptions::default(),
             prediction_margin: 0.15,
+            prediction_reach: 0.3,
             max_pair_angle: 25f64.to_radians(),
             min_points: 500,
             free_space_lines: 300,
             background_band: 0,
             background_spacing: 8,
+            outside_margin: Some(3),
+            outside_spacing: 4,
+            outside_max: 400,
             free_space_margin: 0.03,
             hull: HullOptions::default(),
             lambdas: Lambdas::default(),
@@ -295,7 +324,9 @@ impl<'c> CaptureEvidence<'c> {
             observations: FrameObservations {
                 points,
                 background: if self.options.silhouettes == SilhouetteSource::Masks {
-                    self.background_rays(&frame)?
+                    let mut rays = self.background_rays(&frame)?;
+                    rays.extend(self.outside_rays(&frame, predicted)?);
+                    rays
                 } else {
                     Vec::new()
                 },
@@ -335,7 +366,7 @@ impl<'c> CaptureEvidence<'c> {
             options.use_masks = frame.masks.is_some();
             let bounds = match predicted {
                 Some(posed) => {
-                    let (range, bounds) = self.predicted_bounds(rig, posed);
+                    let (range, bounds) = self.predicted_bounds(rig, posed, frame.masks.is_some());
                     options.depth_range = Some(range);
                     Some(bounds)
                 }
@@ -429,27 +460,38 @@ impl<'c> CaptureEvidence<'c> {
         &self,
         rig: &StereoRig,
         posed: &PosedModel,
+        masks_used: bool,
     ) -> ((f64, f64), Vec<DisparityBounds>) {
         let skin = crate::mesh::extract(posed, &crate::mesh::MeshOptions { voxel: 0.02 });
         let margin = self.options.prediction_margin;
+        let front = margin.max(self.options.prediction_reach * self.body_size);
         let calib = self.capture.calibration();
         let (mut near, mut far) = (f64::INFINITY, 0.0f64);
         let bounds = rig
             .pairs()
             .iter()
             .map(|(l, _, rect)| {
+                let (mut pair_near, mut pair_far) = (f64::INFINITY, 0.0f64);
                 for p in &skin.vertices {
                     let z = calib.camera_at(*l).camera_from_world(p).z;
                     near = near.min(z);
                     far = far.max(z);
+                    let z = rect.depth_of(p);
+                    pair_near = pair_near.min(z);
+                    pair_far = pair_far.max(z);
                 }
                 // Skin vertices are about 2 cm apart: splat each over the pixels that
                 // spacing covers at the body's nearest depth.
-                let reach = (rect.focal * 0.02 / near.max(0.1)).ceil() as usize + 1;
-                rect.bounds_from_points(&skin.vertices, margin, reach)
+                let reach = (rect.focal * 0.02 / pair_near.max(0.1)).ceil() as usize + 1;
+                let depth_margin = DepthMargin {
+                    near: front,
+                    far: margin,
+                    unreached: masks_used.then_some((pair_near - front, pair_far + margin)),
+                };
+                rect.bounds_from_points(&skin.vertices, &depth_margin, reach)
             })
             .collect();
-        (((near - margin).max(0.05), far + margin), bounds)
+        (((near - front).max(0.05), far + margin), bounds)
     }
 
     fn mask_rays(&self, frame: &Frame) -> Result<Vec<RaySet>, PipelineError> {
@@ -476,17 +518,62 @@ impl<'c> CaptureEvidence<'c> {
             background_band: self.options.background_band,
         };
         let calib = self.capture.calibration();
-        let mut out = Vec::new();
-        for (named, mask) in calib.iter().zip(masks) {
-            let pixels = background_band(mask, &options);
-            if !pixels.is_empty() {
-                out.push(
-                    RaySet::background(rays_through(&named.camera, &pixels), &named.name)?
-                        .with_lambda(self.options.lambdas.background)?,
-                );
-            }
-        }
-        Ok(out)
+        calib
+            .iter()
+            .zip(masks)
+            .filter_map(|(named, mask)| {
+                self.background_set(named, &background_band(mask, &options))
+            })
+            .collect()
+    }
+
+    /// Background rays of camera `named` through `pixels`; `None` when there are none.
+    fn background_set(
+        &self,
+        named: &NamedCamera,
+        pixels: &[Point2<f64>],
+    ) -> Option<Result<RaySet, PipelineError>> {
+        (!pixels.is_empty()).then(|| {
+            Ok(
+                RaySet::background(rays_through(&named.camera, pixels), &named.name)?
+                    .with_lambda(self.options.lambdas.background)?,
+            )
+        })
+    }
+
+    /// Rays through the pixels where `predicted` stands outside the masks
+    /// ([`EvidenceOptions::outside_margin`]).
+    fn outside_rays(
+        &self,
+        frame: &Frame,
+        predicted: Option<&PosedModel>,
+    ) -> Result<Vec<RaySet>, PipelineError> {
+        let (Some(masks), Some(posed), Some(margin)) =
+            (&frame.masks, predicted, self.options.outside_margin)
+        else {
+            return Ok(Vec::new());
+        };
+        let calib = self.capture.calibration();
+        let views: Vec<(&Camera, u32, u32)> = calib
+            .cameras()
+            .zip(masks)
+            .map(|(c, m)| (c, m.width(), m.height()))
+            .collect();
+        let silhouettes = model_silhouettes(posed, &views, SCORING_VOXEL);
+        calib
+            .iter()
+            .zip(masks)
+            .zip(&silhouettes)
+            .filter_map(|((named, mask), model)| {
+                let mut pixels =
+                    model_outside_mask(mask, model, margin, self.options.outside_spacing.max(1));
+                if pixels.len() > self.options.outside_max {
+                    let step = pixels.len().div_ceil(self.options.outside_max.max(1));
+                    pixels = pixels.into_iter().step_by(step).collect();
+                }
+                self.background_set(named, &pixels)
+            })
+            .collect()
     }
 
     fn image_rays(

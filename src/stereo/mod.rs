@@ -22,7 +22,7 @@ pub mod subject;
 pub mod triangulate;
 
 pub use ncc::{DisparityBounds, MatchOptions, match_rectified};
-pub use rectify::RectifiedPair;
+pub use rectify::{DepthMargin, RectifiedPair};
 pub use triangulate::{CloudOptions, PairReport, StereoRig, frame_cloud};
 
 use image::{GrayImage, RgbImage};

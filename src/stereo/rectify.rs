@@ -34,6 +34,31 @@ const SAME_K: f64 = 1e-9;
 const SAME_ROTATION: f64 = 1e-9;
 const ON_X_AXIS: f64 = 1e-6;
 
+/// How far a disparity search may stray from a predicted surface
+/// ([`RectifiedPair::bounds_from_points`]), metres.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct DepthMargin {
+    /// Towards the camera: what stands in front of the predicted surface (a limb that
+    /// moved towards the camera) is still found.
+    pub near: f64,
+    /// Away from the camera.
+    pub far: f64,
+    /// The depth range (near, far) of pixels no predicted point reaches; `None`
+    /// excludes them.
+    pub unreached: Option<(f64, f64)>,
+}
+
+impl DepthMargin {
+    /// The same margin both ways; unreached pixels excluded.
+    pub fn symmetric(margin: f64) -> DepthMargin {
+        DepthMargin {
+            near: margin,
+            far: margin,
+            unreached: None,
+        }
+    }
+}
+
 /// A rectified pair: the common geometry and the resampling maps of both images.
 #[derive(Debug, Clone)]
 pub struct RectifiedPair {
@@ -320,12 +345,13 @@ impl RectifiedPair {
     /// Per-pixel disparity bounds from a predicted surface (e.g. the body model of the
     /// previous frame, sampled as world points): each point is splatted into the
     /// rectified left image over a (2 `radius_px` + 1)² square, and every pixel gets the
-    /// disparities of the depths it received, widened by `margin_m` metres on both
-    /// sides. Pixels no point reaches are excluded from matching.
+    /// disparities of the depths it received, widened by `margin.near` metres towards the
+    /// camera and `margin.far` away from it. Pixels no point reaches get the depths
+    /// `margin.unreached` when given, else are excluded from matching.
     pub fn bounds_from_points(
         &self,
         points: &[Point3<f64>],
-        margin_m: f64,
+        margin: &DepthMargin,
         radius_px: usize,
     ) -> DisparityBounds {
         let (w, h) = (self.width, self.height);
@@ -352,13 +378,16 @@ impl RectifiedPair {
         }
         let mut bounds = DisparityBounds::uniform(w, h, 0.0, 0.0);
         for i in 0..w * h {
-            if near[i] > far[i] {
+            let (z_near, z_far) = if near[i] <= far[i] {
+                (near[i] - margin.near, far[i] + margin.far)
+            } else if let Some(range) = margin.unreached {
+                range
+            } else {
                 bounds.min[i] = f32::INFINITY;
                 bounds.max[i] = f32::NEG_INFINITY;
                 continue;
-            }
-            let z_far = far[i] + margin_m;
-            let z_near = (near[i] - margin_m).max(1e-6);
+            };
+            let z_near = z_near.max(1e-6);
             bounds.min[i] = self.disparity_at_depth(z_far).floor() as f32;
             bounds.max[i] = self.disparity_at_depth(z_near).ceil() as f32;
         }
@@ -416,6 +445,50 @@ mod tests {
             .unwrap();
         let orig = left.project(&p).unwrap();
         assert!((src - orig).norm() < 2.0, "{src:?} vs {orig:?}");
+    }
+
+    #[test]
+    fn prediction_bounds_reach_further_towards_the_camera_and_fill_unreached_pixels() {
+        let left = camera(Vector3::zeros(), Vector3::zeros(), [0.0; 5]);
+        let right = camera(Vector3::new(0.3, 0.0, 0.0), Vector3::zeros(), [0.0; 5]);
+        let pair = RectifiedPair::new(("a", "b"), &left, (640, 480), &right, (640, 480)).unwrap();
+        let p = Point3::new(0.0, 0.0, 2.0);
+        let x = pair.rotation * (p - pair.left_centre);
+        let (u, v) = (
+            (pair.focal * x.x / x.z + pair.cx).round() as usize,
+            (pair.focal * x.y / x.z + pair.cy).round() as usize,
+        );
+        let i = v * pair.width + u;
+        let z = pair.depth_of(&p);
+        let margin = DepthMargin {
+            near: 0.5,
+            far: 0.1,
+            unreached: None,
+        };
+        let b = pair.bounds_from_points(&[p], &margin, 0);
+        assert_eq!(b.max[i], pair.disparity_at_depth(z - 0.5).ceil() as f32);
+        assert_eq!(b.min[i], pair.disparity_at_depth(z + 0.1).floor() as f32);
+        let elsewhere = i + 10;
+        assert!(
+            b.min[elsewhere] > b.max[elsewhere],
+            "unreached pixels are excluded"
+        );
+        let filled = pair.bounds_from_points(
+            &[p],
+            &DepthMargin {
+                unreached: Some((1.0, 4.0)),
+                ..margin
+            },
+            0,
+        );
+        assert_eq!(
+            filled.min[elsewhere],
+            pair.disparity_at_depth(4.0).floor() as f32
+        );
+        assert_eq!(
+            filled.max[elsewhere],
+            pair.disparity_at_depth(1.0).ceil() as f32
+        );
     }
 
     #[test]
