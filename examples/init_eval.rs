@@ -5,8 +5,12 @@
 //! silhouette). The capture pipeline initializes the frame with no hint; a trial succeeds
 //! when the first frame's joint centres lie within 50 mm of the truth on average.
 //!
+//! By default only the limbs (arms, legs: the joints named `l_…`, `r_…`) are random and
+//! the trunk, neck and head stay upright; `--trunk` makes every joint random (a spine
+//! bent up to twice `MAX_ANGLE` as well).
+//!
 //! ```sh
-//! cargo run --release --example init_eval [-- TRIALS [SEED]]    # default 50 trials
+//! cargo run --release --example init_eval [-- TRIALS [SEED]] [--trunk]   # default 50 trials
 //! ```
 
 use std::f64::consts::TAU;
@@ -26,7 +30,9 @@ const MAX_ANGLE: f64 = 0.6;
 const SUCCESS: f64 = 0.05;
 
 fn main() -> anyhow::Result<()> {
-    let args: Vec<String> = std::env::args().skip(1).collect();
+    let mut args: Vec<String> = std::env::args().skip(1).collect();
+    let trunk = args.iter().any(|a| a == "--trunk");
+    args.retain(|a| a != "--trunk");
     let trials: usize = args.first().map(|a| a.parse()).transpose()?.unwrap_or(50);
     let seed: u64 = args.get(1).map(|a| a.parse()).transpose()?.unwrap_or(0);
     let model = Model::human();
@@ -45,7 +51,17 @@ fn main() -> anyhow::Result<()> {
                 .map(|_| rng.random_range(0.9..1.1))
                 .collect(),
         };
-        let limbs = random_pose(&model, &mut rng, MAX_ANGLE, 0.0);
+        let mut limbs = random_pose(&model, &mut rng, MAX_ANGLE, 0.0);
+        if !trunk {
+            let rest = model.rest_pose();
+            let layout = model.layout();
+            for (k, a) in limbs.angles.iter_mut().enumerate() {
+                let name = &layout.names()[layout.angle(k)];
+                if !(name.starts_with("l_") || name.starts_with("r_")) {
+                    *a = rest.angles[k];
+                }
+            }
+        }
         let facing = rng.random_range(0.0..TAU);
         let truth = model
             .turn_about_up(&limbs, facing, &root)

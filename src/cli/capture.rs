@@ -72,6 +72,12 @@ pub struct CaptureArgs {
     /// Stiffness of the global fit's constant-angular-speed prior, relative to the data.
     #[arg(long)]
     smoothness: Option<f64>,
+    /// Stiffness of the global fit's prior holding the shape near the initialization's,
+    /// relative to the data (default 0.1). Lower (e.g. 0.001) lets the sequence refine the
+    /// shape: better when cameras surround the body, worse with frontal cameras only,
+    /// where the body then grows where no camera sees it.
+    #[arg(long)]
+    shape_prior: Option<f64>,
     /// Keep tracking's result: no global fit of shape and motion over the sequence.
     #[arg(long)]
     no_global: bool,
@@ -171,12 +177,21 @@ fn options(args: &CaptureArgs, capture: &Capture, model: &Model) -> anyhow::Resu
     }
     if args.no_global {
         options.global = None;
-    } else if let (Some(s), Some(g)) = (args.smoothness, options.global.as_mut()) {
-        anyhow::ensure!(
-            s.is_finite() && s >= 0.0,
-            "--smoothness {s}: must be a number ≥ 0 (0 turns the prior off)"
-        );
-        g.fit.smoothness = s;
+    } else if let Some(g) = options.global.as_mut() {
+        if let Some(s) = args.smoothness {
+            anyhow::ensure!(
+                s.is_finite() && s >= 0.0,
+                "--smoothness {s}: must be a number ≥ 0 (0 turns the prior off)"
+            );
+            g.fit.smoothness = s;
+        }
+        if let Some(s) = args.shape_prior {
+            anyhow::ensure!(
+                s.is_finite() && s >= 0.0,
+                "--shape-prior {s}: must be a number ≥ 0 (0 lets the shape move freely)"
+            );
+            g.fit.shape_prior_stiffness = s;
+        }
     }
     Ok(options)
 }
