@@ -165,8 +165,9 @@ pub struct FrameObservations {
     pub points: Option<PointCloud>,
     /// Silhouette rays, one set per view.
     pub silhouettes: Vec<RaySet>,
-    /// Lines of sight through background pixels near the silhouettes, which must miss
-    /// the body ([`RaySet::background`]), one set per view.
+    /// Lines of sight through background pixels (near the silhouettes, or where a
+    /// predicted model stands outside them), which must miss the body
+    /// ([`RaySet::background`]), one set per view.
     pub background: Vec<RaySet>,
     /// Lines of sight to the points, which the body must not block.
     pub free_space: Option<SightLines>,
@@ -177,6 +178,11 @@ pub struct FrameObservations {
 }
 
 impl FrameObservations {
+    /// The positions of the 3-D points; empty when there are none.
+    pub fn point_positions(&self) -> &[Point3<f64>] {
+        self.points.as_ref().map_or(&[], |p| p.points())
+    }
+
     /// Every set, as the estimator takes them.
     pub fn sets(&self) -> Vec<&dyn ObservationSet> {
         self.collect(true)

@@ -30,8 +30,6 @@ use std::collections::BTreeMap;
 use std::path::PathBuf;
 use std::time::Instant;
 
-use nalgebra::Point3;
-
 pub use evidence::{
     CaptureEvidence, EvidenceOptions, FrameEvidence, ImageContourOptions, Lambdas, PointSource,
     SilhouetteSource, ViewContour, image_contours,
@@ -475,13 +473,12 @@ pub fn reconstruct_sequence(
         // Silhouettes that follow the model (image contours) need a model to follow:
         // the initialized frame gets them now, and a second fit.
         let posed = PosedModel::new(model, &start.pose, &candidate.shape);
-        let points: Vec<Point3<f64>> = start
-            .evidence
-            .observations
-            .points
-            .as_ref()
-            .map_or(Vec::new(), |p| p.points().to_vec());
-        if let Some(rays) = sequence.refined_silhouettes(first, &posed, &points)? {
+        let refined = sequence.refined_silhouettes(
+            first,
+            &posed,
+            start.evidence.observations.point_positions(),
+        )?;
+        if let Some(rays) = refined {
             start.evidence.observations.silhouettes = rays;
             let (pose, fit) = fit_pose(
                 model,
@@ -584,13 +581,12 @@ pub fn reconstruct_sequence(
                 let mut any = false;
                 for (i, w) in work.iter_mut().enumerate() {
                     let posed = PosedModel::new(model, &w.pose, &shape);
-                    let points: Vec<Point3<f64>> = w
-                        .evidence
-                        .observations
-                        .points
-                        .as_ref()
-                        .map_or(Vec::new(), |p| p.points().to_vec());
-                    if let Some(rays) = sequence.refined_silhouettes(i, &posed, &points)? {
+                    let refined = sequence.refined_silhouettes(
+                        i,
+                        &posed,
+                        w.evidence.observations.point_positions(),
+                    )?;
+                    if let Some(rays) = refined {
                         w.evidence.observations.silhouettes = rays;
                         any = true;
                     }
