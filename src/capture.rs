@@ -5,6 +5,7 @@
 //! <capture>/images/<cam>/<frame>.jpg|png  synchronized frames, same names across cameras
 //! <capture>/masks/<cam>/<frame>.png       optional foreground masks (non-zero = body)
 //! <capture>/clouds/<frame>.ply            optional 3-D points, world frame, metres
+//! <capture>/capture.json                  optional: { "fps": 25 } (frames per second)
 //! ```
 //!
 //! Opening a capture reads the calibration and lists the frames (checking that every
@@ -21,6 +22,17 @@ use crate::io::IoError;
 use crate::io::ply::read_points;
 
 const IMAGE_EXTENSIONS: [&str; 3] = ["jpg", "jpeg", "png"];
+
+/// The frame rate assumed for a capture that states none (frames per second).
+pub const DEFAULT_FPS: f64 = 30.0;
+
+/// `<capture>/capture.json`: what a capture states about itself.
+#[derive(Debug, Clone, Default, serde::Deserialize)]
+#[serde(deny_unknown_fields)]
+struct CaptureInfo {
+    /// Frames per second.
+    fps: Option<f64>,
+}
 
 /// A capture directory could not be read; every variant names the file or folder.
 #[derive(Debug, thiserror::Error)]
@@ -56,6 +68,9 @@ pub enum CaptureError {
     /// An image could not be decoded.
     #[error("{path}: unreadable image: {message}")]
     Unreadable { path: PathBuf, message: String },
+    /// `capture.json` is not what it should be.
+    #[error("{path}: {message}")]
+    Info { path: PathBuf, message: String },
     /// An image or mask does not have the size of the camera's other images.
     #[error("{path}: image of camera `{camera}` is {got:?} pixels, expected {expected:?}")]
     ImageSize {
@@ -76,6 +91,8 @@ pub struct Capture {
     /// Per camera, per frame: the image file name (extensions may differ).
     files: Vec<Vec<String>>,
     has_masks: bool,
+    /// Frames per second, when `capture.json` states it.
+    fps: Option<f64>,
 }
 
 /// The images of one frame, one per camera in calibration order.
@@ -120,6 +137,27 @@ fn decode(path: &Path) -> Result<image::DynamicImage, CaptureError> {
             path: path.to_path_buf(),
             message: e.to_string(),
         })
+}
+
+/// Reads `capture.json` when it exists.
+fn read_info(path: &Path) -> Result<CaptureInfo, CaptureError> {
+    if !path.exists() {
+        return Ok(CaptureInfo::default());
+    }
+    let text = std::fs::read_to_string(path).map_err(|e| IoError::os(path, e))?;
+    let info: CaptureInfo = serde_json::from_str(&text).map_err(|e| CaptureError::Info {
+        path: path.to_path_buf(),
+        message: format!("{e} (expected e.g. {{ \"fps\": 25 }})"),
+    })?;
+    if let Some(fps) = info.fps
+        && !(fps.is_finite() && fps > 0.0 && fps <= 10_000.0)
+    {
+        return Err(CaptureError::Info {
+            path: path.to_path_buf(),
+            message: format!("fps {fps}: must be a frame rate in (0, 10000] frames per second"),
+        });
+    }
+    Ok(info)
 }
 
 impl Capture {
@@ -169,13 +207,20 @@ impl Capture {
             });
         }
         let has_masks = root.join("masks").is_dir();
+        let fps = read_info(&root.join("capture.json"))?.fps;
         Ok(Capture {
             root: root.to_path_buf(),
             calibration,
             frames,
             files,
             has_masks,
+            fps,
         })
+    }
+
+    /// Frames per second, when the capture states it (`capture.json`: `{ "fps": 25 }`).
+    pub fn fps(&self) -> Option<f64> {
+        self.fps
     }
 
     /// The capture folder.

@@ -13,6 +13,8 @@ use crate::model::Model;
 use crate::pose::Pose;
 use crate::primitive::LEVEL;
 
+pub mod scene;
+
 /// A random pose: every angle uniform in its limits intersected with `±max_angle`
 /// (radians; the root's unbounded rotations too), the root moved up to `max_shift` m from
 /// its rest position.

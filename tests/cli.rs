@@ -404,22 +404,43 @@ fn bad_initialization_files_name_the_file_and_the_problem() {
     }
 }
 
-/// The README's first command: the demo runs end to end, the capture pipeline recovers
-/// its synthetic capture (the demo exits non-zero when not), and its result reads back.
+/// The README's first command, short: the demo renders its synthetic capture, runs
+/// `softcap capture` on the images (the demo exits non-zero when the capture is not
+/// recovered), writes every output and scores it against its truth.
 #[test]
-fn demo_recovers_its_synthetic_capture() {
+fn demo_renders_captures_and_recovers_its_synthetic_capture() {
     let dir = tmp("demo");
-    let out = softcap(&["demo", "-o", dir.to_str().unwrap()]);
+    let out = softcap(&["demo", "--frames", "5", "-o", dir.to_str().unwrap()]);
     assert!(
         out.status.success(),
         "{}\n{}",
         String::from_utf8_lossy(&out.stdout),
         String::from_utf8_lossy(&out.stderr)
     );
-    let result =
-        softcap::io::result::read_result(&dir.join("synthetic_capture").join("result.json"))
-            .unwrap();
-    assert_eq!(result.frames.len(), 12);
+    let result_dir = dir.join("result");
+    let result = softcap::io::result::read_result(&result_dir.join("result.json")).unwrap();
+    assert!(result.complete);
+    assert_eq!(result.frames.len(), 5);
+    assert_eq!(
+        (result.fps, result.fps_from.as_str()),
+        (25.0, "capture.json")
+    );
+    assert_eq!(result.model_sha256.len(), 64);
     assert!(result.frames.iter().all(|f| f.trusted));
-    assert!(dir.join("human_rest.ply").is_file());
+    for file in ["joints.trc", "joints.csv", "poses/000004.json"] {
+        assert!(result_dir.join(file).is_file(), "{file}");
+    }
+    let scores: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(dir.join("scores.json")).unwrap()).unwrap();
+    assert!(
+        scores["joint_error_mm"].as_f64().unwrap() < 15.0,
+        "{scores}"
+    );
+    assert!(scores["holdout_iou"].as_f64().unwrap() >= 0.9, "{scores}");
+    // A second run into the same folder replaces the first.
+    let again = softcap(&["demo", "--frames", "2", "-q", "-o", dir.to_str().unwrap()]);
+    let _ = again;
+    let result = softcap::io::result::read_result(&result_dir.join("result.json")).unwrap();
+    assert_eq!(result.frames.len(), 2);
+    assert!(!dir.join("capture/images/01/000004.png").exists());
 }

@@ -2,20 +2,25 @@
 //! [`CaptureOptions`], [`reconstruct`], then the files.
 
 use std::path::PathBuf;
+use std::time::Instant;
 
 use anyhow::Context;
 use clap::Args as ClapArgs;
+use indicatif::ProgressBar;
 use softcap::capture::Capture;
-use softcap::field::PosedModel;
+use softcap::io::outputs::{OWNED, OutputOptions, write_outputs};
 use softcap::io::pose as pose_io;
-use softcap::io::result::{ResultFile, read_result, write_result};
+use softcap::io::result::{ResultFile, RunInfo, read_result, write_result};
 use softcap::model::Model;
 use softcap::pipeline::{
     CaptureOptions, InitSource, Progress, Reconstruction, ShapePolicy, SilhouetteSource,
     reconstruct,
 };
+use softcap::pose::Pose;
+use softcap::skeleton::Axis;
 
 use super::fit::Up;
+use super::progress;
 
 #[derive(Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
 pub enum Contours {
@@ -92,10 +97,23 @@ pub struct CaptureArgs {
     /// (green) and the mask's (red).
     #[arg(long)]
     overlays: bool,
+    /// Also write the skin of every frame, world frame: meshes/<frame>.ply.
+    #[arg(long)]
+    meshes: bool,
+    /// Frames per second of the capture (default: the capture's capture.json, else 30).
+    #[arg(long)]
+    fps: Option<f64>,
     /// Exit with status 0 even when frames are flagged.
     #[arg(long)]
     keep_going: bool,
-    /// Output folder: result.json, poses/<frame>.json, overlays/<cam>/<frame>.png.
+    /// Replace the outputs of an earlier run in the output folder.
+    #[arg(long)]
+    overwrite: bool,
+    /// No progress bars or stage lines (errors and the summary still print).
+    #[arg(long, short)]
+    quiet: bool,
+    /// Output folder: result.json, poses/, joints.trc/.csv, motion.bvh, body.glb,
+    /// report.html, and meshes/ and overlays/ when asked for (docs/outputs.md).
     #[arg(short, long)]
     output: PathBuf,
 }
@@ -196,6 +214,101 @@ fn options(args: &CaptureArgs, capture: &Capture, model: &Model) -> anyhow::Resu
     Ok(options)
 }
 
+/// Where the frame rate comes from: `--fps`, the capture's `capture.json`, or the default.
+fn frame_rate(args: &CaptureArgs, capture: &Capture) -> anyhow::Result<(f64, &'static str)> {
+    match (args.fps, capture.fps()) {
+        (Some(f), _) => {
+            anyhow::ensure!(
+                f.is_finite() && f > 0.0 && f <= 10_000.0,
+                "--fps {f}: must be a frame rate in (0, 10000] frames per second"
+            );
+            Ok((f, "--fps"))
+        }
+        (None, Some(f)) => Ok((f, "capture.json")),
+        (None, None) => Ok((softcap::capture::DEFAULT_FPS, "default")),
+    }
+}
+
+/// Checks the output folder before any work: not an input, not a file, and not holding
+/// an earlier run's outputs unless `--overwrite` (which then removes them).
+fn prepare_output(args: &CaptureArgs) -> anyhow::Result<()> {
+    let out = &args.output;
+    anyhow::ensure!(
+        !out.is_file(),
+        "-o {}: is a file; give a folder for the outputs",
+        out.display()
+    );
+    let same = |a: &std::path::Path, b: &std::path::Path| match (a.canonicalize(), b.canonicalize())
+    {
+        (Ok(a), Ok(b)) => a == b,
+        _ => false,
+    };
+    anyhow::ensure!(
+        !same(out, &args.capture),
+        "-o {}: is the capture folder itself; give another folder for the outputs",
+        out.display()
+    );
+    for input in [&args.init, &args.shape_from].into_iter().flatten() {
+        anyhow::ensure!(
+            !same(out, input) && !same(&out.join("result.json"), input),
+            "-o {}: would overwrite the input {}; give another folder",
+            out.display(),
+            input.display()
+        );
+    }
+    let earlier: Vec<&str> = OWNED
+        .iter()
+        .copied()
+        .filter(|f| out.join(f).exists())
+        .collect();
+    if !earlier.is_empty() {
+        anyhow::ensure!(
+            args.overwrite,
+            "-o {}: holds the outputs of an earlier run ({}); pass --overwrite to replace them, or choose another folder",
+            out.display(),
+            earlier.join(", ")
+        );
+        for f in earlier {
+            let path = out.join(f);
+            let removed = if path.is_dir() {
+                std::fs::remove_dir_all(&path)
+            } else {
+                std::fs::remove_file(&path)
+            };
+            removed.with_context(|| format!("removing the earlier run's {}", path.display()))?;
+        }
+    }
+    Ok(())
+}
+
+/// The command line and the options that shape the result, for result.json.
+fn run_record(args: &CaptureArgs, fps: f64) -> serde_json::Value {
+    serde_json::json!({
+        "command": std::env::args().collect::<Vec<_>>(),
+        "options": {
+            "capture": args.capture.display().to_string(),
+            "model": args.model.display().to_string(),
+            "up": Axis::from(args.up).letter().to_string(),
+            "frames": args.frames,
+            "contours": args.contours.map(|c| match c { Contours::Masks => "masks", Contours::Images => "images", Contours::None => "none" }),
+            "ignore_masks": args.ignore_masks,
+            "init": args.init.as_ref().map(|p| p.display().to_string()),
+            "auto_init": args.auto_init,
+            "shape_from": args.shape_from.as_ref().map(|p| p.display().to_string()),
+            "preset": args.preset,
+            "lambda_points": args.lambda_points,
+            "lambda_silhouettes": args.lambda_silhouettes,
+            "lambda_keypoints": args.lambda_keypoints,
+            "smoothness": args.smoothness,
+            "shape_prior": args.shape_prior,
+            "no_global": args.no_global,
+            "rounds": args.rounds,
+            "threads": args.threads,
+            "fps": fps,
+        }
+    })
+}
+
 pub fn run(args: CaptureArgs) -> anyhow::Result<()> {
     let model = super::load_model(&args.model)?.with_up(args.up.into());
     anyhow::ensure!(
@@ -203,28 +316,96 @@ pub fn run(args: CaptureArgs) -> anyhow::Result<()> {
         "{}: no such capture folder (it must hold intri.yml, extri.yml and images/<camera>/)",
         args.capture.display()
     );
-    anyhow::ensure!(
-        !args.output.is_file(),
-        "-o {}: is a file; give a folder for the outputs",
-        args.output.display()
-    );
     let capture = Capture::open(&args.capture)?;
     let options = options(&args, &capture, &model)?;
+    let (fps, fps_from) = frame_rate(&args, &capture)?;
+    prepare_output(&args)?;
+    let info = RunInfo {
+        fps,
+        fps_from: fps_from.into(),
+        run: run_record(&args, fps),
+    };
+    let quiet = args.quiet;
+    let cameras = capture.calibration().names();
+    let result_path = args.output.join("result.json");
+    let mut tracked: Vec<Option<(String, Pose)>> = Vec::new();
+    let mut last_write = Instant::now();
+    let mut write_error: Option<anyhow::Error> = None;
+    let mut bar: Option<ProgressBar> = None;
     let mut progress = |p: Progress| match p {
-        Progress::Stage { stage, steps } => eprintln!("{stage} ({steps} step(s))"),
-        Progress::Step { stage, done, frame } => {
-            if done % 10 == 0 {
-                eprintln!("  {stage}: {done} done (frame {frame})");
+        Progress::Stage { stage, steps } => {
+            if let Some(b) = bar.take() {
+                b.finish_and_clear();
+            }
+            bar = Some(progress::bar(quiet, &stage.to_string(), steps));
+        }
+        Progress::Step { frame, .. } => {
+            if let Some(b) = &bar {
+                b.set_message(format!("frame {frame}"));
+                b.inc(1);
             }
         }
-        Progress::Note(n) => eprintln!("  note: {n}"),
+        Progress::Tracked {
+            index,
+            frame,
+            pose,
+            shape,
+        } => {
+            if tracked.len() <= index {
+                tracked.resize(index + 1, None);
+            }
+            tracked[index] = Some((frame.to_string(), pose.clone()));
+            // The result so far, at most every two seconds: a killed run keeps it.
+            if last_write.elapsed().as_secs_f64() > 2.0 && write_error.is_none() {
+                let done: Vec<(String, Pose)> = tracked.iter().flatten().cloned().collect();
+                let file = ResultFile::unfinished(&model, &cameras, shape, &done, &info);
+                if let Err(e) = write_result(&result_path, &file) {
+                    write_error = Some(e.into());
+                }
+                last_write = Instant::now();
+            }
+        }
+        Progress::Note(n) => progress::note(quiet, bar.as_ref(), &n),
     };
     let result = reconstruct(&capture, &model, &options, &mut progress)
-        .with_context(|| args.capture.display().to_string())?;
-    write_outputs(&args, &capture, &model, &result)?;
+        .with_context(|| args.capture.display().to_string());
+    if let Some(b) = bar.take() {
+        b.finish_and_clear();
+    }
+    if let Some(e) = write_error {
+        return Err(e.context("writing the result while the run went on"));
+    }
+    let result = result?;
+    let outputs = OutputOptions {
+        meshes: args.meshes,
+        overlays: args.overlays,
+        ..OutputOptions::default()
+    };
+    let t = Instant::now();
+    let mut writing: Option<ProgressBar> = None;
+    write_outputs(
+        &args.output,
+        &model,
+        &result,
+        Some(&capture),
+        &info,
+        &outputs,
+        &mut |what, done, of| {
+            let b = writing.get_or_insert_with(|| progress::bar(quiet, "writing", 0));
+            b.set_length(of as u64);
+            b.set_position(done as u64);
+            b.set_message(what.to_string());
+        },
+    )
+    .with_context(|| format!("writing the outputs into {}", args.output.display()))?;
+    if let Some(b) = writing {
+        b.finish_and_clear();
+    }
+    let write_s = t.elapsed().as_secs_f64();
     report(&model, &result);
+    println!("writing the outputs: {write_s:.1} s");
     let flagged: Vec<&str> = result.flagged().map(|f| f.name.as_str()).collect();
-    println!("result in {}", args.output.join("result.json").display());
+    println!("result in {}", result_path.display());
     if !flagged.is_empty() && !args.keep_going {
         anyhow::bail!(
             "{} of {} frames are flagged (not trusted): {} — see their flags above and in result.json; pass --keep-going to exit 0 anyway",
@@ -244,34 +425,6 @@ fn summarize(names: &[&str]) -> String {
         s.push_str(&format!(" … ({} more)", names.len() - shown.len()));
     }
     s
-}
-
-fn write_outputs(
-    args: &CaptureArgs,
-    capture: &Capture,
-    model: &Model,
-    result: &Reconstruction,
-) -> anyhow::Result<()> {
-    write_result(
-        &args.output.join("result.json"),
-        &ResultFile::new(model, result),
-    )?;
-    for frame in &result.frames {
-        pose_io::write_pose(
-            &args
-                .output
-                .join("poses")
-                .join(format!("{}.json", frame.name)),
-            model,
-            &frame.pose,
-            &result.shape,
-        )?;
-        if args.overlays {
-            let posed = PosedModel::new(model, &frame.pose, &result.shape);
-            super::write_overlays(&args.output.join("overlays"), capture, &posed, &frame.name)?;
-        }
-    }
-    Ok(())
 }
 
 /// The terminal summary: per frame what was used and how well it fits; shape; flags.

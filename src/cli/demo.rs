@@ -1,226 +1,271 @@
-//! `softcap demo`: what the project does end to end, on built-in data, in one command.
+//! `softcap demo`: the product end to end on a capture softcap renders itself — render
+//! the built-in synthetic capture ([`softcap::synthetic::scene`]), run `softcap capture`
+//! on its images exactly as a user would, then score the written result against the
+//! scene's truth.
 
-use std::path::PathBuf;
+use std::path::{Path, PathBuf};
 use std::time::Instant;
 
+use anyhow::Context;
 use clap::Args as ClapArgs;
-use rand::{SeedableRng, rngs::StdRng};
-use softcap::check::{central_difference, compare_jacobians};
+use clap::Parser;
+use softcap::capture::Capture;
+use softcap::contour::iou;
 use softcap::field::PosedModel;
-use softcap::io::{ply, pose as pose_io};
-use softcap::mesh::{self, MeshOptions};
-use softcap::model::Model;
-use softcap::synthetic;
+use softcap::io::result::read_result;
+use softcap::render::model_silhouettes;
+use softcap::synthetic::scene::{HEIGHT, Scene, WIDTH};
+
+use super::capture::CaptureArgs;
 
 #[derive(ClapArgs)]
 pub struct DemoArgs {
-    /// Folder for the outputs.
+    /// Folder for the outputs: capture/ (the rendered capture), result/ (what `softcap
+    /// capture` writes) and scores.json.
     #[arg(short, long, default_value = "out/demo")]
     output: PathBuf,
-    /// Seed of the synthetic data.
+    /// Frames of the synthetic capture.
+    #[arg(long, default_value_t = 20)]
+    frames: usize,
+    /// Seed of the body's shape, its motion's phases and the textures.
     #[arg(long, default_value_t = 1)]
     seed: u64,
+    /// No progress bars.
+    #[arg(long, short)]
+    quiet: bool,
+}
+
+/// The figures the demo aims at.
+const JOINT_GOAL_MM: f64 = 15.0;
+const SHAPE_GOAL_PERCENT: f64 = 2.0;
+const HOLDOUT_GOAL_IOU: f64 = 0.9;
+/// A shape coefficient further off than this means the shape fit is broken, and the
+/// demo fails; between the goal and this it only reports the goal missed (thin segments
+/// seen by three frontal 640 × 400 cameras are not measured to 2 % yet: BENCHMARKS.md).
+const SHAPE_FAILURE_PERCENT: f64 = 12.0;
+
+#[derive(Parser)]
+struct CaptureCommand {
+    #[command(flatten)]
+    args: CaptureArgs,
 }
 
 pub fn run(args: DemoArgs) -> anyhow::Result<()> {
+    anyhow::ensure!(
+        args.frames >= 2,
+        "--frames {}: the demo needs at least 2 frames",
+        args.frames
+    );
     let out = &args.output;
-    std::fs::create_dir_all(out)?;
-    let mut rng = StdRng::seed_from_u64(args.seed);
-    for model in [Model::human(), Model::quadruped()] {
-        println!("== {}", model.name);
-        print!(
-            "{}",
-            super::model::summary(&model)
-                .lines()
-                .next()
+    let capture_dir = out.join("capture");
+    let result_dir = out.join("result");
+    let scene = Scene::demo(args.frames, args.seed)?;
+    println!(
+        "demo: rendering a synthetic capture: {} frames at {} fps of a body whose proportions the fit does not know, {} cameras {}×{} (+ {} held out) → {}",
+        args.frames,
+        scene.fps,
+        scene.cameras.len(),
+        WIDTH,
+        HEIGHT,
+        scene.holdout.len(),
+        capture_dir.display()
+    );
+    if capture_dir.exists() {
+        // The demo's own folder from an earlier run: replaced whole, so no frame of a
+        // longer earlier run is left beside the new ones.
+        anyhow::ensure!(
+            capture_dir.join("gt").join("truth.json").is_file(),
+            "{}: exists and is not a demo capture; give the demo another -o folder",
+            capture_dir.display()
+        );
+        std::fs::remove_dir_all(&capture_dir).with_context(|| {
+            format!(
+                "removing the earlier demo capture {}",
+                capture_dir.display()
+            )
+        })?;
+    }
+    let t = Instant::now();
+    let bar = super::progress::bar(args.quiet, "rendering", args.frames);
+    scene.write(&capture_dir, &|_| bar.inc(1))?;
+    bar.finish_and_clear();
+    let render_s = t.elapsed().as_secs_f64();
+    println!(
+        "demo: rendered in {render_s:.1} s; running `softcap capture {} -o {}`",
+        capture_dir.display(),
+        result_dir.display()
+    );
+    let mut argv: Vec<String> = vec![
+        "capture".into(),
+        capture_dir.display().to_string(),
+        "-o".into(),
+        result_dir.display().to_string(),
+        "--keep-going".into(),
+        "--overwrite".into(),
+    ];
+    if args.quiet {
+        argv.push("--quiet".into());
+    }
+    let command = CaptureCommand::try_parse_from(&argv).context("the demo's capture arguments")?;
+    let t = Instant::now();
+    super::capture::run(command.args)?;
+    let capture_s = t.elapsed().as_secs_f64();
+    let scores = score(&scene, &capture_dir, &result_dir.join("result.json"))?;
+    println!(
+        "demo: against the truth: joint centres {:.1} mm mean ({:.1} mm worst frame), joint angles {:.1}° RMS, shape coefficients {:.2} % off at most ({:.2} % mean), held-out views IoU {:.3} (worst frame {:.3}); {} of {} frames flagged",
+        scores.joint_mm,
+        scores.worst_joint_mm,
+        scores.angle_rms_deg,
+        scores.worst_shape_percent,
+        scores.mean_shape_percent,
+        scores.holdout_iou,
+        scores.worst_holdout_iou,
+        scores.flagged,
+        args.frames
+    );
+    println!("demo: time: rendering {render_s:.1} s, capture {capture_s:.1} s");
+    let json = serde_json::json!({
+        "frames": args.frames,
+        "seed": args.seed,
+        "joint_error_mm": scores.joint_mm,
+        "worst_frame_joint_error_mm": scores.worst_joint_mm,
+        "joint_angle_rms_deg": scores.angle_rms_deg,
+        "shape_error_percent_max": scores.worst_shape_percent,
+        "shape_error_percent_mean": scores.mean_shape_percent,
+        "holdout_iou": scores.holdout_iou,
+        "worst_frame_holdout_iou": scores.worst_holdout_iou,
+        "flagged_frames": scores.flagged,
+        "render_s": render_s,
+        "capture_s": capture_s,
+        "goals": { "joint_error_mm": JOINT_GOAL_MM, "shape_error_percent": SHAPE_GOAL_PERCENT, "holdout_iou": HOLDOUT_GOAL_IOU },
+    });
+    softcap::io::write_atomic(&out.join("scores.json"), |w| {
+        w.write_all(
+            serde_json::to_string_pretty(&json)
                 .unwrap_or_default()
-        );
-        println!();
-        let rest = PosedModel::new(&model, &model.rest_pose(), &model.neutral_shape());
-        let mesh = mesh::extract(&rest, &MeshOptions::default());
-        let topo = mesh::topology(&mesh);
-        let (lo, hi) = softcap::render::bounds(&mesh);
+                .as_bytes(),
+        )
+    })?;
+    println!(
+        "demo: outputs in {} (open {})",
+        result_dir.display(),
+        result_dir.join("report.html").display()
+    );
+    if scores.worst_shape_percent > SHAPE_GOAL_PERCENT {
         println!(
-            "   rest mesh: {} vertices, {} triangles, {} open edges, {:.3} x {:.3} x {:.3} m",
-            mesh.vertices.len(),
-            mesh.triangles.len(),
-            topo.open_or_bad_edges,
-            hi.x - lo.x,
-            hi.y - lo.y,
-            hi.z - lo.z
-        );
-        ply::write_mesh(&out.join(format!("{}_rest.ply", model.name)), &mesh)?;
-        super::model::write_picture(
-            &model,
-            &model.rest_pose(),
-            &model.neutral_shape(),
-            &out.join(format!("{}_rest.png", model.name)),
-            600,
-        )?;
-
-        let pose = synthetic::random_pose(&model, &mut rng, 0.6, 0.0);
-        let shape = model.neutral_shape();
-        pose_io::write_pose(
-            &out.join(format!("{}_pose.json", model.name)),
-            &model,
-            &pose,
-            &shape,
-        )?;
-        super::model::write_picture(
-            &model,
-            &pose,
-            &shape,
-            &out.join(format!("{}_posed.png", model.name)),
-            600,
-        )?;
-        let posed = PosedModel::new(&model, &pose, &shape);
-        let points: Vec<_> = synthetic::sample_surface(&posed, 4000, &mut rng)
-            .into_iter()
-            .map(|p| p.0)
-            .collect();
-        ply::write_points(
-            &out.join(format!("{}_surface_points.ply", model.name)),
-            &points,
-        )?;
-
-        // Analytic Jacobian of the skin points, timed, and checked against central
-        // differences on a subset.
-        let n = model.layout().len();
-        let mut rows = vec![0.0; points.len() * n];
-        let t = Instant::now();
-        let samples = posed.jacobian_rows(&points, &mut rows, true);
-        let elapsed = t.elapsed();
-        let params = posed.params().to_vec();
-        let subset: Vec<usize> = (0..points.len()).step_by(200).collect();
-        let mut analytic = Vec::new();
-        let mut numeric = Vec::new();
-        for &i in &subset {
-            let s = samples[i].segment.unwrap_or(0);
-            analytic.extend_from_slice(&rows[i * n..(i + 1) * n]);
-            numeric.extend(central_difference(
-                |q| PosedModel::from_params(&model, q).segment_field(s, &points[i]),
-                &params,
-                1e-6,
-            ));
-        }
-        let check = compare_jacobians(&analytic, &numeric, n);
-        println!(
-            "   {} skin points at a random pose: Jacobian {} x {} in {:.2} ms; finite-difference check on {} rows: max relative error {:.1e}",
-            points.len(),
-            points.len(),
-            n,
-            elapsed.as_secs_f64() * 1e3,
-            subset.len(),
-            check.max_relative_error
+            "demo: goal missed: a shape coefficient is {:.2} % off the truth (goal ≤ {SHAPE_GOAL_PERCENT} %)",
+            scores.worst_shape_percent
         );
     }
-    synthetic_fit(out, &mut rng)?;
-    println!("outputs in {}", out.display());
+    let mut failed = Vec::new();
+    if scores.joint_mm >= JOINT_GOAL_MM {
+        failed.push(format!(
+            "joint error {:.1} mm (goal < {JOINT_GOAL_MM} mm)",
+            scores.joint_mm
+        ));
+    }
+    if scores.holdout_iou < HOLDOUT_GOAL_IOU {
+        failed.push(format!(
+            "held-out IoU {:.3} (goal ≥ {HOLDOUT_GOAL_IOU})",
+            scores.holdout_iou
+        ));
+    }
+    if scores.worst_shape_percent > SHAPE_FAILURE_PERCENT {
+        failed.push(format!(
+            "a shape coefficient {:.2} % off",
+            scores.worst_shape_percent
+        ));
+    }
+    if scores.flagged > 0 {
+        failed.push(format!("{} frames flagged", scores.flagged));
+    }
+    anyhow::ensure!(
+        failed.is_empty(),
+        "the demo capture was not recovered: {} — see {}",
+        failed.join("; "),
+        out.join("scores.json").display()
+    );
     Ok(())
 }
 
-/// The main job on a built-in synthetic capture: a body of unknown proportions (every
-/// length and width 8 % off the model's, in random directions) walks through a smooth
-/// random motion in front of four cameras; each frame has the noisy stereo points of a
-/// front pair, their lines of sight and every camera's silhouette. [`reconstruct_sequence`]
-/// — what `softcap capture` runs — initializes it automatically, tracks it and fits shape
-/// and motion globally; the result is written as `softcap capture` writes it and scored
-/// against the truth.
-fn synthetic_fit(out: &std::path::Path, rng: &mut StdRng) -> anyhow::Result<()> {
-    use nalgebra::Point3;
-    use rand::Rng;
-    use softcap::io::result::{ResultFile, write_result};
-    use softcap::pipeline::{CaptureOptions, Progress, reconstruct_sequence};
-    use softcap::pose::Shape;
+struct Scores {
+    joint_mm: f64,
+    worst_joint_mm: f64,
+    angle_rms_deg: f64,
+    worst_shape_percent: f64,
+    mean_shape_percent: f64,
+    holdout_iou: f64,
+    worst_holdout_iou: f64,
+    flagged: usize,
+}
 
-    const FRAMES: usize = 12;
-    let model = Model::human();
-    let layout = model.layout();
-    println!(
-        "== synthetic capture: {FRAMES} frames of a walking human whose proportions are unknown, four cameras"
+/// The result file against the scene's truth.
+fn score(scene: &Scene, capture_dir: &Path, result: &Path) -> anyhow::Result<Scores> {
+    let model = &scene.model;
+    let file = read_result(result)?;
+    let (shape, frames) = file
+        .poses(model)
+        .map_err(|e| anyhow::anyhow!("{}: {e}", result.display()))?;
+    anyhow::ensure!(
+        frames.len() == scene.poses.len(),
+        "{}: {} frames, the capture has {}",
+        result.display(),
+        frames.len(),
+        scene.poses.len()
     );
-    let truth_shape = Shape {
-        coefficients: (0..layout.shape_len())
-            .map(|_| if rng.random_bool(0.5) { 1.08 } else { 0.92 })
-            .collect(),
-    };
-    let truth = synthetic::smooth_motion(&model, rng, FRAMES, 30.0, 20f64.to_radians());
-    let cameras = synthetic::ring_cameras(4, 3.0, 0.3, Point3::new(0.0, 0.95, 0.0))?;
-    let seed = rng.random::<u64>();
-    let sequence = synthetic::observed_sequence(
-        &model,
-        &truth_shape,
-        &truth,
-        &cameras,
-        0.35,
-        3000,
-        0.005,
-        seed,
-    )?;
-    let mut progress = |p: Progress| match p {
-        Progress::Stage { stage, steps } => println!("   {stage} ({steps} step(s))"),
-        Progress::Note(n) => println!("   note: {n}"),
-        Progress::Step { .. } => {}
-    };
-    let t = Instant::now();
-    let result =
-        reconstruct_sequence(&sequence, &model, &CaptureOptions::default(), &mut progress)?;
-    let seconds = t.elapsed().as_secs_f64();
-    let dir = out.join("synthetic_capture");
-    write_result(&dir.join("result.json"), &ResultFile::new(&model, &result))?;
-    let mut errors = Vec::new();
-    for (frame, pose) in result.frames.iter().zip(&truth) {
-        let fitted = PosedModel::new(&model, &frame.pose, &result.shape);
-        let true_body = PosedModel::new(&model, pose, &truth_shape);
-        let mean = (0..model.skeleton().joints().len())
-            .map(|j| (fitted.joint_position(j) - true_body.joint_position(j)).norm())
+    let holdout = Capture::open(&capture_dir.join("gt").join("holdout"))?;
+    let joints = model.skeleton().joints().len();
+    let mut joint_errors = Vec::new();
+    let mut angle_sq = (0.0, 0usize);
+    let mut ious = Vec::new();
+    let root_angles = model.skeleton().joints()[0].dofs.len();
+    for ((name, fitted), truth) in frames.iter().zip(&scene.poses) {
+        let a = PosedModel::new(model, fitted, &shape);
+        let b = PosedModel::new(model, truth, &scene.shape);
+        joint_errors.push(
+            (0..joints)
+                .map(|j| (a.joint_position(j) - b.joint_position(j)).norm())
+                .sum::<f64>()
+                / joints as f64
+                * 1e3,
+        );
+        for (x, y) in fitted.angles.iter().zip(&truth.angles).skip(root_angles) {
+            angle_sq.0 += (x - y).to_degrees().powi(2);
+            angle_sq.1 += 1;
+        }
+        let masks = holdout
+            .load_masks(name)?
+            .with_context(|| format!("{}: no held-out masks", holdout.root().display()))?;
+        let views: Vec<_> = holdout
+            .calibration()
+            .cameras()
+            .zip(&masks)
+            .map(|(c, m)| (c, m.width(), m.height()))
+            .collect();
+        let silhouettes = model_silhouettes(&a, &views, softcap::pipeline::quality::SCORING_VOXEL);
+        let frame_iou = silhouettes
+            .iter()
+            .zip(&masks)
+            .map(|(s, m)| iou(s, m))
             .sum::<f64>()
-            / model.skeleton().joints().len() as f64;
-        errors.push(mean * 1e3);
-        pose_io::write_pose(
-            &dir.join("poses").join(format!("{}.json", frame.name)),
-            &model,
-            &frame.pose,
-            &result.shape,
-        )?;
+            / masks.len() as f64;
+        ious.push(frame_iou);
     }
-    let mut shape_errors: Vec<f64> = result
-        .shape
+    let shape_errors: Vec<f64> = shape
         .coefficients
         .iter()
-        .zip(&truth_shape.coefficients)
+        .zip(&scene.shape.coefficients)
         .map(|(f, t)| (f / t - 1.0).abs() * 100.0)
         .collect();
-    shape_errors.sort_by(f64::total_cmp);
-    let median_shape = shape_errors
-        .get(shape_errors.len() / 2)
-        .copied()
-        .unwrap_or(0.0);
-    let worst_shape = shape_errors.last().copied().unwrap_or(0.0);
-    let mean_error = errors.iter().sum::<f64>() / errors.len().max(1) as f64;
-    let worst = errors.iter().copied().fold(0.0, f64::max);
-    let flagged = result.flagged().count();
-    println!(
-        "   joint centres against the truth: mean {mean_error:.1} mm, worst frame {worst:.1} mm; shape coefficients off the truth by {median_shape:.1} % (median), {worst_shape:.1} % (worst; the model starts 8 % off); {flagged} of {FRAMES} frames flagged"
-    );
-    println!(
-        "   time per frame: {} ({seconds:.1} s in all)",
-        result.timings.per_frame(result.frames.len())
-    );
-    if let Some(first) = result.frames.first() {
-        super::model::write_picture(
-            &model,
-            &first.pose,
-            &result.shape,
-            &dir.join("frame0.png"),
-            600,
-        )?;
-    }
-    println!("   result in {}", dir.join("result.json").display());
-    anyhow::ensure!(
-        flagged == 0 && mean_error < 50.0,
-        "the demo capture was not recovered ({flagged} frames flagged, joint error {mean_error:.1} mm): see {}",
-        dir.join("result.json").display()
-    );
-    Ok(())
+    let mean = |v: &[f64]| v.iter().sum::<f64>() / v.len().max(1) as f64;
+    Ok(Scores {
+        joint_mm: mean(&joint_errors),
+        worst_joint_mm: joint_errors.iter().copied().fold(0.0, f64::max),
+        angle_rms_deg: (angle_sq.0 / angle_sq.1.max(1) as f64).sqrt(),
+        worst_shape_percent: shape_errors.iter().copied().fold(0.0, f64::max),
+        mean_shape_percent: mean(&shape_errors),
+        holdout_iou: mean(&ious),
+        worst_holdout_iou: ious.iter().copied().fold(1.0, f64::min),
+        flagged: file.frames.iter().filter(|f| !f.trusted).count(),
+    })
 }

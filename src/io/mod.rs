@@ -3,7 +3,9 @@
 //! Every writer is atomic: it writes a temporary file beside the target and renames it,
 //! so an interrupted run never leaves a half-written output.
 
+pub mod joints;
 pub mod motion;
+pub mod outputs;
 pub mod pfm;
 pub mod ply;
 pub mod pose;

@@ -52,3 +52,28 @@ impl Motion {
             .collect()
     }
 }
+
+/// The turn from the capture's world into the y-up, right-handed frame that animation
+/// and biomechanics tools expect: a z-up world's (x, y, z) becomes (x, z, −y) (the
+/// body's front, world −y, becomes +z); a y-up world is unchanged.
+pub fn y_up_from_world(up: crate::skeleton::Axis) -> nalgebra::Rotation3<f64> {
+    match up {
+        crate::skeleton::Axis::Z => crate::skeleton::Axis::X.rotation(-std::f64::consts::FRAC_PI_2),
+        _ => nalgebra::Rotation3::identity(),
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::skeleton::Axis;
+    use nalgebra::Vector3;
+
+    #[test]
+    fn z_up_worlds_turn_onto_y_up() {
+        let r = y_up_from_world(Axis::Z);
+        let p = r * Vector3::new(1.0, 2.0, 3.0);
+        assert!((p - Vector3::new(1.0, 3.0, -2.0)).norm() < 1e-12, "{p}");
+        assert_eq!(y_up_from_world(Axis::Y), nalgebra::Rotation3::identity());
+    }
+}

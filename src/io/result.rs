@@ -3,8 +3,10 @@
 //!
 //! ```json
 //! {
-//!   "format": "softcap-result", "version": 1, "softcap": "0.1.0",
-//!   "model": "human", "up": "z", "cameras": ["01", "02", "03"],
+//!   "format": "softcap-result", "version": 2, "softcap": "0.1.0", "complete": true,
+//!   "model": "human", "model_sha256": "9f2c…", "up": "z", "cameras": ["01", "02", "03"],
+//!   "fps": 25.0, "fps_from": "capture.json",
+//!   "run": { "command": ["softcap", "capture", …], "options": { "frames": null, … } },
 //!   "shape": { "thigh.length": 1.02, … },
 //!   "frames": [ {
 //!     "name": "000000", "translation_m": [x, y, z], "angles_deg": { "l_shin.x": 12.5, … },
@@ -24,6 +26,12 @@
 //! conventions for the calibration, the world's up axis as `up`). `iou_from` is `masks`
 //! or `points` (a capture without masks: the views' point masks, a ranking aid only).
 //! `trusted` is true exactly when `flags` is empty.
+//!
+//! While a run goes on the file is rewritten (atomically) as frames are tracked, with
+//! `"complete": false` and every frame flagged `unfinished` (its pose is tracking's, not
+//! yet the global fit's, and it has not been scored); the finished run rewrites it with
+//! `"complete": true`. A killed run therefore leaves a valid file of the frames done.
+//! The full schema is in docs/outputs.md.
 
 use std::collections::BTreeMap;
 use std::path::Path;
@@ -40,7 +48,9 @@ use crate::pose::{Pose, Shape};
 
 /// The format's name and version in every file.
 pub const FORMAT: &str = "softcap-result";
-pub const VERSION: u32 = 1;
+pub const VERSION: u32 = 2;
+/// The oldest version this softcap still reads (its missing fields take defaults).
+pub const OLDEST_VERSION: u32 = 1;
 
 #[derive(Debug, Clone, Serialize, Deserialize)]
 pub struct ResultFile {
@@ -48,15 +58,57 @@ pub struct ResultFile {
     pub version: u32,
     /// The softcap version that wrote the file.
     pub softcap: String,
+    /// Whether the run finished; `false` in a file written while it goes on.
+    #[serde(default = "yes")]
+    pub complete: bool,
     pub model: String,
+    /// SHA-256 (hex) of the model file's text, so a result can be matched to the model
+    /// it was fitted with.
+    #[serde(default)]
+    pub model_sha256: String,
     pub up: String,
     pub cameras: Vec<String>,
+    /// Frames per second of the capture, and where that came from (`capture.json`,
+    /// `--fps` or `default`).
+    #[serde(default = "default_fps")]
+    pub fps: f64,
+    #[serde(default)]
+    pub fps_from: String,
+    /// How the result was made: the command line and the options in effect.
+    #[serde(default)]
+    pub run: serde_json::Value,
     pub shape: BTreeMap<String, f64>,
     pub frames: Vec<ResultFrame>,
     pub initialization: ResultInit,
     pub sequence_flags: Vec<Flag>,
     pub notes: Vec<String>,
     pub timings_s: Timings,
+}
+
+fn yes() -> bool {
+    true
+}
+
+fn default_fps() -> f64 {
+    crate::capture::DEFAULT_FPS
+}
+
+/// What a result file records about its run besides the reconstruction.
+#[derive(Debug, Clone, Default)]
+pub struct RunInfo {
+    pub fps: f64,
+    pub fps_from: String,
+    /// The command line and options (any JSON).
+    pub run: serde_json::Value,
+}
+
+/// SHA-256 (hex) of a model file's text.
+pub fn model_sha256(text: &str) -> String {
+    use sha2::Digest;
+    sha2::Sha256::digest(text.as_bytes())
+        .iter()
+        .map(|b| format!("{b:02x}"))
+        .collect()
 }
 
 #[derive(Debug, Clone, Serialize, Deserialize)]
@@ -87,52 +139,46 @@ pub struct ResultInit {
 }
 
 impl ResultFile {
-    /// The file of `reconstruction` of `model`.
-    pub fn new(model: &Model, reconstruction: &Reconstruction) -> ResultFile {
+    /// The file of `reconstruction` of `model`, made as `info` says.
+    pub fn new(model: &Model, reconstruction: &Reconstruction, info: &RunInfo) -> ResultFile {
         let frames = reconstruction
             .frames
             .iter()
-            .map(|f| {
-                let posed = PosedModel::new(model, &f.pose, &reconstruction.shape);
-                ResultFrame {
-                    name: f.name.clone(),
-                    translation_m: f.pose.translation.into(),
-                    angles_deg: angles_by_name(model, &f.pose),
-                    joints_m: model
-                        .skeleton()
-                        .joints()
-                        .iter()
-                        .enumerate()
-                        .map(|(j, joint)| {
-                            (joint.name.clone(), posed.joint_position(j).coords.into())
-                        })
-                        .collect(),
-                    points: f.points,
-                    points_from: f.source,
-                    rays: f.rays.clone(),
-                    iou: f.agreement.iou.clone(),
-                    iou_from: if f.agreement.point_masks {
-                        "points"
-                    } else {
-                        "masks"
-                    }
-                    .into(),
-                    inliers: f.agreement.inliers,
-                    residual_rms: f.residual_rms.clone(),
-                    iterations: f.tracking_iterations,
-                    reinitialized: f.reinitialized,
-                    trusted: f.trusted(),
-                    flags: f.flags.clone(),
+            .map(|f| ResultFrame {
+                name: f.name.clone(),
+                translation_m: f.pose.translation.into(),
+                angles_deg: angles_by_name(model, &f.pose),
+                joints_m: joints_by_name(model, &f.pose, &reconstruction.shape),
+                points: f.points,
+                points_from: f.source,
+                rays: f.rays.clone(),
+                iou: f.agreement.iou.clone(),
+                iou_from: if f.agreement.point_masks {
+                    "points"
+                } else {
+                    "masks"
                 }
+                .into(),
+                inliers: f.agreement.inliers,
+                residual_rms: f.residual_rms.clone(),
+                iterations: f.tracking_iterations,
+                reinitialized: f.reinitialized,
+                trusted: f.trusted(),
+                flags: f.flags.clone(),
             })
             .collect();
         ResultFile {
             format: FORMAT.into(),
             version: VERSION,
             softcap: env!("CARGO_PKG_VERSION").into(),
+            complete: true,
             model: model.name.clone(),
+            model_sha256: model.source_sha256().to_string(),
             up: model.up().letter().to_string(),
             cameras: reconstruction.cameras.clone(),
+            fps: info.fps,
+            fps_from: info.fps_from.clone(),
+            run: info.run.clone(),
             shape: shape_by_name(model, &reconstruction.shape),
             frames,
             initialization: ResultInit {
@@ -148,6 +194,60 @@ impl ResultFile {
             sequence_flags: reconstruction.sequence_flags.clone(),
             notes: reconstruction.notes.clone(),
             timings_s: reconstruction.timings.clone(),
+        }
+    }
+
+    /// The file of a run still going on: `frames` (name, tracked pose) so far, in capture
+    /// order, each flagged [`Flag::Unfinished`].
+    pub fn unfinished(
+        model: &Model,
+        cameras: &[String],
+        shape: &Shape,
+        frames: &[(String, Pose)],
+        info: &RunInfo,
+    ) -> ResultFile {
+        ResultFile {
+            format: FORMAT.into(),
+            version: VERSION,
+            softcap: env!("CARGO_PKG_VERSION").into(),
+            complete: false,
+            model: model.name.clone(),
+            model_sha256: model.source_sha256().to_string(),
+            up: model.up().letter().to_string(),
+            cameras: cameras.to_vec(),
+            fps: info.fps,
+            fps_from: info.fps_from.clone(),
+            run: info.run.clone(),
+            shape: shape_by_name(model, shape),
+            frames: frames
+                .iter()
+                .map(|(name, pose)| ResultFrame {
+                    name: name.clone(),
+                    translation_m: pose.translation.into(),
+                    angles_deg: angles_by_name(model, pose),
+                    joints_m: joints_by_name(model, pose, shape),
+                    points: 0,
+                    points_from: PointSource::Stereo,
+                    rays: Vec::new(),
+                    iou: Vec::new(),
+                    iou_from: String::new(),
+                    inliers: None,
+                    residual_rms: BTreeMap::new(),
+                    iterations: 0,
+                    reinitialized: false,
+                    trusted: false,
+                    flags: vec![Flag::Unfinished],
+                })
+                .collect(),
+            initialization: ResultInit {
+                frame: String::new(),
+                clicks: None,
+                score: 0.0,
+                hypotheses: Vec::new(),
+            },
+            sequence_flags: Vec::new(),
+            notes: Vec::new(),
+            timings_s: Timings::default(),
         }
     }
 
@@ -181,6 +281,18 @@ impl ResultFile {
     }
 }
 
+/// World position of every joint (metres), by joint name.
+fn joints_by_name(model: &Model, pose: &Pose, shape: &Shape) -> BTreeMap<String, [f64; 3]> {
+    let posed = PosedModel::new(model, pose, shape);
+    model
+        .skeleton()
+        .joints()
+        .iter()
+        .enumerate()
+        .map(|(j, joint)| (joint.name.clone(), posed.joint_position(j).coords.into()))
+        .collect()
+}
+
 /// Writes `result.json` atomically.
 pub fn write_result(path: &Path, file: &ResultFile) -> Result<(), IoError> {
     let text = serde_json::to_string_pretty(file)
@@ -193,11 +305,11 @@ pub fn read_result(path: &Path) -> Result<ResultFile, IoError> {
     let text = std::fs::read_to_string(path).map_err(|e| IoError::os(path, e))?;
     let file: ResultFile = serde_json::from_str(&text)
         .map_err(|e| IoError::format(path, format!("not a softcap result file: {e}")))?;
-    if file.format != FORMAT || file.version != VERSION {
+    if file.format != FORMAT || !(OLDEST_VERSION..=VERSION).contains(&file.version) {
         return Err(IoError::format(
             path,
             format!(
-                "format `{}` version {}, but this softcap reads `{FORMAT}` version {VERSION}",
+                "format `{}` version {}, but this softcap reads `{FORMAT}` versions {OLDEST_VERSION} to {VERSION}",
                 file.format, file.version
             ),
         ));

@@ -193,7 +193,9 @@ impl Model {
                 return ctx.err(e.span(), ModelErrorKind::Syntax(message));
             }
         };
-        build(&ctx, file)
+        let mut model = build(&ctx, file)?;
+        model.source_sha256 = crate::io::result::model_sha256(text);
+        Ok(model)
     }
 }
 
@@ -506,5 +508,6 @@ fn build(ctx: &Ctx, file: FileModel) -> Result<Model, ModelError> {
         poses,
         layout,
         up: Axis::Y,
+        source_sha256: String::new(),
     })
 }

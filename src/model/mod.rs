@@ -49,6 +49,8 @@ pub struct Model {
     poses: BTreeMap<String, Vec<(usize, f64)>>,
     layout: ParamLayout,
     up: Axis,
+    /// SHA-256 (hex) of the model file's text.
+    source_sha256: String,
 }
 
 /// The human model shipped with softcap (`models/human.toml`).
@@ -134,6 +136,12 @@ impl Model {
     /// The neutral shape: every coefficient 1.
     pub fn neutral_shape(&self) -> Shape {
         Shape::neutral(&self.layout)
+    }
+
+    /// SHA-256 (hex) of the text of the model file this model was read from: a result
+    /// records it, so it can be matched to its model.
+    pub fn source_sha256(&self) -> &str {
+        &self.source_sha256
     }
 
     /// The world axis the model's up (its file's +y) is turned onto: `Y` as loaded.

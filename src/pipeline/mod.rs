@@ -191,6 +191,14 @@ pub enum Progress<'a> {
         done: usize,
         frame: &'a str,
     },
+    /// Frame `index` is tracked: its pose before the global fit (for a partial result
+    /// that survives an interrupted run).
+    Tracked {
+        index: usize,
+        frame: &'a str,
+        pose: &'a Pose,
+        shape: &'a Shape,
+    },
     /// Something the user should know (a camera pair left out of stereo, a frame
     /// re-initialized).
     Note(String),
@@ -513,6 +521,16 @@ pub fn reconstruct_sequence(
     }
     let (_, mut work, shape) = chosen.expect("initialization has a best candidate");
     timings.initialization_s += t.elapsed().as_secs_f64() - evidence.stereo_seconds;
+    for (index, w) in work.iter().enumerate() {
+        if let Some(w) = w {
+            progress(Progress::Tracked {
+                index,
+                frame: &names[index],
+                pose: &w.pose,
+                shape: &shape,
+            });
+        }
+    }
     progress(Progress::Step {
         stage: StageKind::Initialization,
         done: 1,
@@ -533,25 +551,26 @@ pub fn reconstruct_sequence(
         reinitialize: true,
     };
     let mut done = probe;
-    track.frames(
-        &order[probe..],
-        &mut work,
-        &mut timings,
-        &mut |i, reinitialized| {
-            if reinitialized {
-                progress(Progress::Note(format!(
-                    "frame {}: tracking lost the body; re-initialized",
-                    names[i]
-                )));
-            }
-            done += 1;
-            progress(Progress::Step {
-                stage: StageKind::Tracking,
-                done,
-                frame: &names[i],
-            });
-        },
-    )?;
+    track.frames(&order[probe..], &mut work, &mut timings, &mut |i, frame| {
+        if frame.reinitialized {
+            progress(Progress::Note(format!(
+                "frame {}: tracking lost the body; re-initialized",
+                names[i]
+            )));
+        }
+        done += 1;
+        progress(Progress::Tracked {
+            index: i,
+            frame: &names[i],
+            pose: &frame.pose,
+            shape: &shape,
+        });
+        progress(Progress::Step {
+            stage: StageKind::Tracking,
+            done,
+            frame: &names[i],
+        });
+    })?;
     let mut work: Vec<Working> = work
         .into_iter()
         .map(|w| w.expect("every frame tracked"))
@@ -751,7 +770,7 @@ impl Tracking<'_> {
         order: &[(usize, usize)],
         work: &mut [Option<Working>],
         timings: &mut Timings,
-        done: &mut dyn FnMut(usize, bool),
+        done: &mut dyn FnMut(usize, &Working),
     ) -> Result<(), PipelineError> {
         let n = work.len();
         for &(i, from) in order {
@@ -783,9 +802,8 @@ impl Tracking<'_> {
             let frame = self
                 .frame(i, &prediction, reference, timings)
                 .map_err(PipelineError::in_frame(&self.sequence.frame_names()[i]))?;
-            let reinitialized = frame.reinitialized;
+            done(i, &frame);
             work[i] = Some(frame);
-            done(i, reinitialized);
         }
         Ok(())
     }

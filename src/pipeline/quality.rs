@@ -60,6 +60,10 @@ pub enum Flag {
     NoEvidence,
     /// The solver could not run (a non-finite cost).
     FitFailed { reason: String },
+    /// The run has not finished this frame: the pose is tracking's, before the global
+    /// fit, and was not scored (a result written while the run goes on, or left by an
+    /// interrupted run).
+    Unfinished,
 }
 
 impl std::fmt::Display for Flag {
@@ -88,6 +92,10 @@ impl std::fmt::Display for Flag {
             Flag::Reinitialized => write!(f, "tracking was lost and the body re-initialized"),
             Flag::NoEvidence => write!(f, "no points and no silhouettes"),
             Flag::FitFailed { reason } => write!(f, "the fit failed: {reason}"),
+            Flag::Unfinished => write!(
+                f,
+                "the run did not finish this frame (tracking only, not scored)"
+            ),
         }
     }
 }
