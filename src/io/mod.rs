@@ -7,6 +7,7 @@ pub mod motion;
 pub mod pfm;
 pub mod ply;
 pub mod pose;
+pub mod report;
 pub mod result;
 
 use std::io::Write;
