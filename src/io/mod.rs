@@ -9,6 +9,7 @@ pub mod outputs;
 pub mod pfm;
 pub mod ply;
 pub mod pose;
+pub mod report;
 pub mod result;
 
 use std::io::Write;
