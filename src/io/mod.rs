@@ -3,6 +3,8 @@
 //! Every writer is atomic: it writes a temporary file beside the target and renames it,
 //! so an interrupted run never leaves a half-written output.
 
+pub mod bvh;
+pub mod gltf;
 pub mod motion;
 pub mod pfm;
 pub mod ply;
