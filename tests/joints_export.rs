@@ -98,7 +98,12 @@ print(json.dumps({"header": header, "markers": markers, "frames": frames, "times
     assert_eq!(header["DataRate"], "25");
     assert_eq!(header["NumFrames"], "7");
     assert_eq!(header["Units"], "m");
-    let names: Vec<&str> = model.skeleton().joints().iter().map(|j| j.name.as_str()).collect();
+    let names: Vec<&str> = model
+        .skeleton()
+        .joints()
+        .iter()
+        .map(|j| j.name.as_str())
+        .collect();
     let markers: Vec<&str> = read["markers"]
         .as_array()
         .unwrap()
@@ -141,7 +146,10 @@ fn an_empty_motion_or_a_bad_frame_rate_names_the_file() {
     };
     let path = PathBuf::from(env!("CARGO_TARGET_TMPDIR")).join("bad.trc");
     let err = write_trc(&path, &model, &motion).unwrap_err().to_string();
-    assert!(err.contains("bad.trc") && err.contains("frame rate"), "{err}");
+    assert!(
+        err.contains("bad.trc") && err.contains("frame rate"),
+        "{err}"
+    );
     let empty = Motion {
         frames: Vec::new(),
         fps: 30.0,

@@ -8,7 +8,7 @@ use anyhow::Context;
 use clap::Args as ClapArgs;
 use indicatif::ProgressBar;
 use softcap::capture::Capture;
-use softcap::io::outputs::{OWNED, OutputOptions, write_outputs};
+use softcap::io::outputs::{OWNED, OutputOptions, OverlayStyle, write_outputs};
 use softcap::io::pose as pose_io;
 use softcap::io::result::{ResultFile, RunInfo, read_result, write_result};
 use softcap::model::Model;
@@ -27,6 +27,12 @@ pub enum Contours {
     Masks,
     Images,
     None,
+}
+
+#[derive(Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
+pub enum Style {
+    Outline,
+    Shaded,
 }
 
 #[derive(ClapArgs)]
@@ -93,10 +99,13 @@ pub struct CaptureArgs {
     /// Worker threads (default: every core).
     #[arg(long)]
     threads: Option<usize>,
-    /// Also write, per camera and frame, the image with the fitted model's outline
-    /// (green) and the mask's (red).
+    /// Also write, per camera and frame, the image with the fitted model drawn over it
+    /// (see --overlay-style) and the mask's outline (red): overlays/<cam>/<frame>.png.
     #[arg(long)]
     overlays: bool,
+    /// How overlays draw the model: its outline (green), or shaded and semi-transparent.
+    #[arg(long, value_enum, default_value_t = Style::Outline)]
+    overlay_style: Style,
     /// Also write the skin of every frame, world frame: meshes/<frame>.ply.
     #[arg(long)]
     meshes: bool,
@@ -379,6 +388,10 @@ pub fn run(args: CaptureArgs) -> anyhow::Result<()> {
     let outputs = OutputOptions {
         meshes: args.meshes,
         overlays: args.overlays,
+        overlay_style: match args.overlay_style {
+            Style::Outline => OverlayStyle::Outline,
+            Style::Shaded => OverlayStyle::Shaded,
+        },
         ..OutputOptions::default()
     };
     let t = Instant::now();

@@ -33,7 +33,12 @@ pub fn write_overlays(
     posed: &softcap::field::PosedModel,
     frame: &str,
 ) -> anyhow::Result<()> {
-    Ok(softcap::io::outputs::write_overlays(
-        dir, capture, posed, frame,
-    )?)
+    softcap::io::outputs::write_overlays(
+        dir,
+        capture,
+        posed,
+        frame,
+        softcap::io::outputs::OverlayStyle::Outline,
+    )?;
+    Ok(())
 }

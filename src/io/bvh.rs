@@ -47,7 +47,7 @@ use std::path::Path;
 
 use nalgebra::{Isometry3, Rotation3, UnitQuaternion, Vector3};
 
-use super::motion::Motion;
+use super::motion::{Motion, check_motion, y_up_from_world, y_up_joint_frames};
 use super::{IoError, write_atomic};
 use crate::field::PosedModel;
 use crate::model::Model;
@@ -75,78 +75,6 @@ pub fn write_bvh(path: &Path, model: &Model, motion: &Motion) -> Result<(), IoEr
     write_atomic(path, |out| out.write_all(text.as_bytes()))
 }
 
-/// Checks what the exporters need of a motion: at least one frame, a finite positive
-/// frame rate, shape and poses of `model`'s layout, finite values throughout.
-pub(crate) fn check_motion(path: &Path, model: &Model, motion: &Motion) -> Result<(), IoError> {
-    let layout = model.layout();
-    if motion.frames.is_empty() {
-        return Err(IoError::format(path, "the motion has no frames"));
-    }
-    if !(motion.fps.is_finite() && motion.fps > 0.0) {
-        return Err(IoError::format(
-            path,
-            format!(
-                "the frame rate must be a positive number, not {}",
-                motion.fps
-            ),
-        ));
-    }
-    let coefficients = &motion.shape.coefficients;
-    if coefficients.len() != layout.shape_len() || !coefficients.iter().all(|c| c.is_finite()) {
-        return Err(IoError::format(
-            path,
-            format!(
-                "the shape has {} coefficients (all finite expected), model `{}` has {}",
-                coefficients.len(),
-                model.name,
-                layout.shape_len()
-            ),
-        ));
-    }
-    for (name, pose) in &motion.frames {
-        let finite = pose
-            .translation
-            .iter()
-            .chain(&pose.angles)
-            .all(|v| v.is_finite());
-        if pose.angles.len() != layout.n_angles() || !finite {
-            return Err(IoError::format(
-                path,
-                format!(
-                    "frame `{name}`: {} angles (all finite expected), model `{}` has {}",
-                    pose.angles.len(),
-                    model.name,
-                    layout.n_angles()
-                ),
-            ));
-        }
-    }
-    Ok(())
-}
-
-/// The rotation from the capture world onto the y-up world of BVH and glTF:
-/// `(x, y, z) → (x, z, −y)` for a z-up world, the identity otherwise.
-pub(crate) fn y_up_from_world(model: &Model) -> Rotation3<f64> {
-    match model.up() {
-        Axis::Z => Axis::X.rotation(-std::f64::consts::FRAC_PI_2),
-        _ => Rotation3::identity(),
-    }
-}
-
-/// World frames of every joint of `motion` in frame `k`, turned into the y-up world
-/// (metres).
-pub(crate) fn y_up_joint_frames(model: &Model, motion: &Motion, k: usize) -> Vec<Isometry3<f64>> {
-    let turn = Isometry3::from_parts(
-        nalgebra::Translation3::identity(),
-        UnitQuaternion::from_rotation_matrix(&y_up_from_world(model)),
-    );
-    motion
-        .joint_frames(model, k)
-        .iter()
-        .map(|f| turn * f)
-        .collect()
-}
-
 /// The fitted skeleton in the file's rest pose: rest orientations `Q` (y-up world),
 /// `OFFSET`s and `End Site`s (centimetres, file axes).
 struct Rig {
@@ -159,7 +87,7 @@ struct Rig {
 impl Rig {
     fn new(model: &Model, motion: &Motion) -> Rig {
         let joints = model.skeleton().joints();
-        let turn = y_up_from_world(model);
+        let turn = y_up_from_world(model.up());
         let posed = PosedModel::new(model, &model.rest_pose(), &motion.shape);
         let frames = &posed.skeleton().world_from_joint;
         let mut children = vec![Vec::new(); joints.len()];
@@ -359,15 +287,6 @@ mod tests {
                 .collect(),
             fps,
         }
-    }
-
-    #[test]
-    fn z_up_turns_onto_y_up() {
-        let model = Model::human().with_up(Axis::Z);
-        let v = y_up_from_world(&model) * Vector3::new(1.0, 2.0, 3.0);
-        assert!((v - Vector3::new(1.0, 3.0, -2.0)).norm() < 1e-12);
-        let model = Model::human();
-        assert_eq!(y_up_from_world(&model), Rotation3::identity());
     }
 
     #[test]

@@ -50,8 +50,7 @@ use json::validation::{Checked::Valid, USize64};
 use json::{Index, Root};
 use nalgebra::{Isometry3, UnitQuaternion, Vector3};
 
-use super::bvh::{check_motion, y_up_from_world, y_up_joint_frames};
-use super::motion::Motion;
+use super::motion::{Motion, check_motion, y_up_from_world, y_up_joint_frames};
 use super::{IoError, write_atomic};
 use crate::field::PosedModel;
 use crate::mesh::{self, MeshOptions, TriMesh};
@@ -106,7 +105,7 @@ impl RestSkin {
         let posed = PosedModel::new(model, &model.rest_pose(), &motion.shape);
         let mut mesh = mesh::extract(&posed, &MeshOptions { voxel });
         let labels = mesh.labels.take().unwrap_or_default();
-        let turn = y_up_from_world(model);
+        let turn = y_up_from_world(model.up());
         let normals = outward_normals(&posed, &mesh, &labels)
             .iter()
             .map(|n| turn * n)

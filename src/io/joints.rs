@@ -22,7 +22,7 @@
 
 use std::path::Path;
 
-use super::motion::{Motion, y_up_from_world};
+use super::motion::{Motion, check_motion, y_up_from_world};
 use super::{IoError, write_atomic};
 use crate::model::Model;
 
@@ -40,25 +40,9 @@ fn exported_positions(model: &Model, motion: &Motion) -> Vec<Vec<[f64; 3]>> {
         .collect()
 }
 
-fn check(path: &Path, motion: &Motion) -> Result<(), IoError> {
-    if motion.frames.is_empty() {
-        return Err(IoError::format(path, "no frames to write"));
-    }
-    if !(motion.fps.is_finite() && motion.fps > 0.0) {
-        return Err(IoError::format(
-            path,
-            format!(
-                "frame rate {}: must be a positive number of frames per second",
-                motion.fps
-            ),
-        ));
-    }
-    Ok(())
-}
-
 /// Writes `path` as a TRC file of every joint centre (module documentation).
 pub fn write_trc(path: &Path, model: &Model, motion: &Motion) -> Result<(), IoError> {
-    check(path, motion)?;
+    check_motion(path, model, motion)?;
     let joints = model.skeleton().joints();
     let positions = exported_positions(model, motion);
     let file_name = path
@@ -101,7 +85,7 @@ pub fn write_trc(path: &Path, model: &Model, motion: &Motion) -> Result<(), IoEr
 
 /// Writes `path` as CSV of every joint centre (module documentation).
 pub fn write_csv(path: &Path, model: &Model, motion: &Motion) -> Result<(), IoError> {
-    check(path, motion)?;
+    check_motion(path, model, motion)?;
     let joints = model.skeleton().joints();
     let positions = exported_positions(model, motion);
     write_atomic(path, |out| {

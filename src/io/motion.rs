@@ -10,6 +10,8 @@ use crate::field::PosedModel;
 use crate::model::Model;
 use crate::pipeline::Reconstruction;
 use crate::pose::{Pose, Shape};
+use std::path::Path;
+
 use nalgebra::{Isometry3, Point3};
 
 /// Shape and per-frame poses of one model at a frame rate.
@@ -61,6 +63,69 @@ pub fn y_up_from_world(up: crate::skeleton::Axis) -> nalgebra::Rotation3<f64> {
         crate::skeleton::Axis::Z => crate::skeleton::Axis::X.rotation(-std::f64::consts::FRAC_PI_2),
         _ => nalgebra::Rotation3::identity(),
     }
+}
+
+/// Checks what the exporters need of a motion: at least one frame, a finite positive
+/// frame rate, shape and poses of `model`'s layout, finite values throughout.
+pub fn check_motion(path: &Path, model: &Model, motion: &Motion) -> Result<(), super::IoError> {
+    let layout = model.layout();
+    if motion.frames.is_empty() {
+        return Err(super::IoError::format(path, "the motion has no frames"));
+    }
+    if !(motion.fps.is_finite() && motion.fps > 0.0) {
+        return Err(super::IoError::format(
+            path,
+            format!(
+                "the frame rate must be a positive number, not {}",
+                motion.fps
+            ),
+        ));
+    }
+    let coefficients = &motion.shape.coefficients;
+    if coefficients.len() != layout.shape_len() || !coefficients.iter().all(|c| c.is_finite()) {
+        return Err(super::IoError::format(
+            path,
+            format!(
+                "the shape has {} coefficients (all finite expected), model `{}` has {}",
+                coefficients.len(),
+                model.name,
+                layout.shape_len()
+            ),
+        ));
+    }
+    for (name, pose) in &motion.frames {
+        let finite = pose
+            .translation
+            .iter()
+            .chain(&pose.angles)
+            .all(|v| v.is_finite());
+        if pose.angles.len() != layout.n_angles() || !finite {
+            return Err(super::IoError::format(
+                path,
+                format!(
+                    "frame `{name}`: {} angles (all finite expected), model `{}` has {}",
+                    pose.angles.len(),
+                    model.name,
+                    layout.n_angles()
+                ),
+            ));
+        }
+    }
+    Ok(())
+}
+
+/// World frames of every joint of `motion` in frame `k`, turned into the y-up world
+/// (metres).
+pub fn y_up_joint_frames(model: &Model, motion: &Motion, k: usize) -> Vec<Isometry3<f64>> {
+    let turn = Isometry3::from_parts(
+        nalgebra::Translation3::identity(),
+        nalgebra::UnitQuaternion::from_rotation_matrix(&y_up_from_world(model.up())),
+    );
+    motion
+        .joint_frames(model, k)
+        .iter()
+        .map(|f| turn * f)
+        .collect()
 }
 
 #[cfg(test)]

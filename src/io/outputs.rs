@@ -4,7 +4,11 @@
 //! ```text
 //! OUT/result.json          the result: shape, per-frame state, joints, statistics, run
 //! OUT/poses/<frame>.json   one pose file per frame (softcap's pose format)
+//! OUT/motion.bvh           the fitted skeleton and motion, centimetres, y up (Blender, …)
+//! OUT/body.glb             the fitted skin, skinned, with the motion (glTF 2.0, y up)
 //! OUT/joints.trc, .csv     joint centres per frame, metres, y up (OpenSim, Pose2Sim)
+//! OUT/report.html          one offline page: plots of every frame's fit, shape, flags
+//! OUT/thumbnails/<cam>/<frame>.png  the shaded fit over a few frames, for the report
 //! OUT/meshes/<frame>.ply   with `meshes`: the world-frame skin per frame
 //! OUT/overlays/<cam>/<frame>.png   with `overlays`: the fit drawn over every image
 //! ```
@@ -14,8 +18,9 @@
 use std::path::{Path, PathBuf};
 
 use super::motion::Motion;
+use super::report::{Thumbnail, write_report};
 use super::result::{ResultFile, RunInfo, write_result};
-use super::{IoError, joints, ply, pose as pose_io, write_atomic};
+use super::{IoError, bvh, gltf, joints, ply, pose as pose_io, write_atomic};
 use crate::capture::{Capture, CaptureError};
 use crate::field::PosedModel;
 use crate::mesh::{MeshOptions, extract};
@@ -41,6 +46,20 @@ pub struct OutputOptions {
     pub mesh_voxel: f64,
     /// `overlays/<cam>/<frame>.png` (needs the capture's images).
     pub overlays: bool,
+    /// How overlays draw the fit.
+    pub overlay_style: OverlayStyle,
+    /// Frames (evenly spread) with shaded thumbnails in the report (needs the images).
+    pub thumbnail_frames: usize,
+}
+
+/// How an overlay draws the fitted model over an image.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum OverlayStyle {
+    /// The model's outline (green) and the mask's (red).
+    Outline,
+    /// The model shaded and semi-transparent, as in the paper's figures, with the mask's
+    /// outline.
+    Shaded,
 }
 
 impl Default for OutputOptions {
@@ -49,6 +68,8 @@ impl Default for OutputOptions {
             meshes: false,
             mesh_voxel: 0.008,
             overlays: false,
+            overlay_style: OverlayStyle::Outline,
+            thumbnail_frames: 6,
         }
     }
 }
@@ -119,45 +140,123 @@ pub fn write_outputs(
         }
         written.push(dir.join("meshes"));
     }
-    if options.overlays
-        && let Some(capture) = capture
-    {
-        for (k, frame) in reconstruction.frames.iter().enumerate() {
-            let posed = PosedModel::new(model, &frame.pose, &reconstruction.shape);
-            write_overlays(&dir.join("overlays"), capture, &posed, &frame.name)?;
-            progress("overlays", k + 1, n);
+    let path = dir.join("motion.bvh");
+    bvh::write_bvh(&path, model, &motion)?;
+    progress("motion.bvh", 1, 1);
+    written.push(path);
+    let path = dir.join("body.glb");
+    gltf::write_glb(&path, model, &motion, options.mesh_voxel)?;
+    progress("body.glb", 1, 1);
+    written.push(path);
+    let mut thumbnails = Vec::new();
+    if let Some(capture) = capture {
+        if options.overlays {
+            for (k, frame) in reconstruction.frames.iter().enumerate() {
+                let posed = PosedModel::new(model, &frame.pose, &reconstruction.shape);
+                write_overlays(
+                    &dir.join("overlays"),
+                    capture,
+                    &posed,
+                    &frame.name,
+                    options.overlay_style,
+                )?;
+                progress("overlays", k + 1, n);
+            }
+            written.push(dir.join("overlays"));
         }
-        written.push(dir.join("overlays"));
+        let picked = spread(n, options.thumbnail_frames);
+        for (done, &k) in picked.iter().enumerate() {
+            let frame = &reconstruction.frames[k];
+            let posed = PosedModel::new(model, &frame.pose, &reconstruction.shape);
+            let pngs = write_overlays(
+                &dir.join("thumbnails"),
+                capture,
+                &posed,
+                &frame.name,
+                OverlayStyle::Shaded,
+            )?;
+            for (camera, png) in capture.calibration().names().into_iter().zip(pngs) {
+                thumbnails.push(Thumbnail {
+                    frame: frame.name.clone(),
+                    camera,
+                    png,
+                });
+            }
+            progress("thumbnails", done + 1, picked.len());
+        }
     }
+    let file = ResultFile::new(model, reconstruction, info);
+    let path = dir.join("report.html");
+    write_report(&path, model, &file, &thumbnails)?;
+    progress("report.html", 1, 1);
+    written.push(path);
     let path = dir.join("result.json");
-    write_result(&path, &ResultFile::new(model, reconstruction, info))?;
+    write_result(&path, &file)?;
     written.push(path);
     Ok(written)
 }
 
+/// `count` frame indices spread evenly over `0..n` (all of them when `n ≤ count`).
+fn spread(n: usize, count: usize) -> Vec<usize> {
+    if count == 0 || n == 0 {
+        return Vec::new();
+    }
+    if n <= count {
+        return (0..n).collect();
+    }
+    let mut picked: Vec<usize> = (0..count)
+        .map(|i| i * (n - 1) / (count - 1).max(1))
+        .collect();
+    picked.dedup();
+    picked
+}
+
 /// Writes, for every camera of `capture`, `dir/<camera>/<frame>.png`: the frame's image
-/// with the outline of `posed` (green) and of the camera's mask (red) when there is one.
+/// with `posed` drawn over it in `style`, and the outline of the camera's mask (red) when
+/// there is one. Returns the files, in camera order.
 pub fn write_overlays(
     dir: &Path,
     capture: &Capture,
     posed: &PosedModel,
     frame: &str,
-) -> Result<(), OutputError> {
+    style: OverlayStyle,
+) -> Result<Vec<PathBuf>, OutputError> {
     let loaded = capture.load_frame(frame)?;
     let calib = capture.calibration();
-    let views: Vec<_> = calib
-        .cameras()
-        .zip(&loaded.images)
-        .map(|(c, i)| (c, i.width(), i.height()))
-        .collect();
-    let silhouettes =
-        crate::render::model_silhouettes(posed, &views, crate::pipeline::quality::SCORING_VOXEL);
-    for (k, silhouette) in silhouettes.iter().enumerate() {
+    let mut files = Vec::new();
+    let skin = extract(
+        posed,
+        &MeshOptions {
+            voxel: crate::pipeline::quality::SCORING_VOXEL,
+        },
+    );
+    for (k, camera) in calib.cameras().enumerate() {
+        let image = &loaded.images[k];
         let mask = loaded.masks.as_ref().and_then(|m| m.get(k));
-        let img = crate::render::overlay_outlines(&loaded.images[k], silhouette, mask);
-        write_png(&dir.join(calib.name(k)).join(format!("{frame}.png")), &img)?;
+        let img = match style {
+            OverlayStyle::Outline => {
+                let silhouette =
+                    crate::render::silhouette(&skin, image.width(), image.height(), |p| {
+                        camera.project(p)
+                    });
+                crate::render::overlay_outlines(image, &silhouette, mask)
+            }
+            OverlayStyle::Shaded => {
+                let shaded = crate::render::overlay_shaded(image, &skin, camera, 0.55);
+                match mask {
+                    Some(m) => {
+                        let empty = image::GrayImage::new(m.width(), m.height());
+                        crate::render::overlay_outlines(&shaded, &empty, Some(m))
+                    }
+                    None => shaded,
+                }
+            }
+        };
+        let path = dir.join(calib.name(k)).join(format!("{frame}.png"));
+        write_png(&path, &img)?;
+        files.push(path);
     }
-    Ok(())
+    Ok(files)
 }
 
 /// Writes an image as PNG, atomically.
