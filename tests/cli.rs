@@ -437,7 +437,40 @@ fn demo_renders_captures_and_recovers_its_synthetic_capture() {
         "{scores}"
     );
     assert!(scores["holdout_iou"].as_f64().unwrap() >= 0.9, "{scores}");
-    // A second run into the same folder replaces the first.
+    // A capture's pose (z-up world) meshes and draws with no --up: the file says so.
+    let pose = result_dir.join("poses/000000.json");
+    for (cmd, file) in [("mesh", "pose.ply"), ("picture", "pose.png")] {
+        let out = softcap(&[
+            "model",
+            cmd,
+            "human",
+            "--pose",
+            pose.to_str().unwrap(),
+            "-o",
+            dir.join(file).to_str().unwrap(),
+        ]);
+        assert!(
+            out.status.success(),
+            "model {cmd}: {}",
+            String::from_utf8_lossy(&out.stderr)
+        );
+    }
+    // An earlier run's outputs are not mixed with a new run's: refused without --overwrite.
+    let capture = dir.join("capture");
+    let out = softcap(&[
+        "capture",
+        capture.to_str().unwrap(),
+        "--frames",
+        "2",
+        "-o",
+        result_dir.to_str().unwrap(),
+    ]);
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(
+        !out.status.success() && err.contains("--overwrite"),
+        "{err}"
+    );
+    // A second demo into the same folder replaces the first.
     let again = softcap(&["demo", "--frames", "2", "-q", "-o", dir.to_str().unwrap()]);
     let _ = again;
     let result = softcap::io::result::read_result(&result_dir.join("result.json")).unwrap();

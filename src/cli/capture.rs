@@ -122,7 +122,7 @@ pub struct CaptureArgs {
     #[arg(long, short)]
     quiet: bool,
     /// Output folder: result.json, poses/, joints.trc/.csv, motion.bvh, body.glb,
-    /// report.html, and meshes/ and overlays/ when asked for (docs/outputs.md).
+    /// report.html, and meshes/ and overlays/ when asked for (docs/results.md).
     #[arg(short, long)]
     output: PathBuf,
 }

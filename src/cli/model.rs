@@ -27,9 +27,10 @@ pub enum ModelCommand {
         /// Pose file (JSON) to pose the body; default the rest pose.
         #[arg(long)]
         pose: Option<PathBuf>,
-        /// The world's up axis the pose is expressed in.
-        #[arg(long, value_enum, default_value_t = super::fit::Up::Y)]
-        up: super::fit::Up,
+        /// The world's up axis the pose is expressed in (default: the pose file's own
+        /// `up`, else y).
+        #[arg(long, value_enum)]
+        up: Option<super::fit::Up>,
         /// Grid spacing in metres.
         #[arg(long, default_value_t = 0.005)]
         voxel: f64,
@@ -43,6 +44,10 @@ pub enum ModelCommand {
         /// Pose file (JSON); default the rest pose.
         #[arg(long)]
         pose: Option<PathBuf>,
+        /// The world's up axis the pose is expressed in (default: the pose file's own
+        /// `up`, else y); the picture is drawn upright either way.
+        #[arg(long, value_enum)]
+        up: Option<super::fit::Up>,
         /// Picture height in pixels.
         #[arg(long, default_value_t = 800)]
         height: u32,
@@ -63,7 +68,7 @@ pub fn run(cmd: ModelCommand) -> anyhow::Result<()> {
             up,
             voxel,
         } => {
-            let m = super::load_model(&model)?.with_up(up.into());
+            let m = super::load_model(&model)?.with_up(world_up(up, pose.as_deref())?);
             let (p, s) = pose_or_rest(&m, pose.as_deref())?;
             anyhow::ensure!(
                 voxel > 0.0 && voxel.is_finite(),
@@ -84,12 +89,27 @@ pub fn run(cmd: ModelCommand) -> anyhow::Result<()> {
             model,
             output,
             pose,
+            up,
             height,
         } => {
-            let m = super::load_model(&model)?;
+            let m = super::load_model(&model)?.with_up(world_up(up, pose.as_deref())?);
             let (p, s) = pose_or_rest(&m, pose.as_deref())?;
             write_picture(&m, &p, &s, &output, height)
         }
+    }
+}
+
+/// The world's up axis: `--up` when given, else the pose file's own `up`, else y.
+fn world_up(
+    up: Option<super::fit::Up>,
+    pose: Option<&std::path::Path>,
+) -> anyhow::Result<softcap::skeleton::Axis> {
+    if let Some(u) = up {
+        return Ok(u.into());
+    }
+    match pose {
+        Some(p) => Ok(pose_io::read_pose_up(p)?),
+        None => Ok(softcap::skeleton::Axis::Y),
     }
 }
 
@@ -113,7 +133,12 @@ pub fn write_picture(
     height: u32,
 ) -> anyhow::Result<()> {
     let posed = PosedModel::new(model, pose, shape);
-    let mesh = mesh::extract(&posed, &MeshOptions::default());
+    let mut mesh = mesh::extract(&posed, &MeshOptions::default());
+    // The views are y-up: a z-up world is turned upright first.
+    let upright = softcap::io::motion::y_up_from_world(model.up());
+    for v in &mut mesh.vertices {
+        *v = upright * *v;
+    }
     let img = render::picture(
         &mesh,
         &[View::front(), View::left_side()],

@@ -13,7 +13,7 @@
 //! OUT/overlays/<cam>/<frame>.png   with `overlays`: the fit drawn over every image
 //! ```
 //!
-//! Units and axes of each file are in its module's documentation and in docs/outputs.md.
+//! Units and axes of each file are in its module's documentation and in docs/results.md.
 
 use std::path::{Path, PathBuf};
 

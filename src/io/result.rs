@@ -31,7 +31,7 @@
 //! `"complete": false` and every frame flagged `unfinished` (its pose is tracking's, not
 //! yet the global fit's, and it has not been scored); the finished run rewrites it with
 //! `"complete": true`. A killed run therefore leaves a valid file of the frames done.
-//! The full schema is in docs/outputs.md.
+//! The full schema is in docs/results.md.
 
 use std::collections::BTreeMap;
 use std::path::Path;
