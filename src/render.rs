@@ -147,7 +147,7 @@ fn rasterise(
         let shade = 0.3 + 0.7 * normal.normalize().dot(&light).max(0.0);
         let colour = shaded_colour(mesh, t, shade);
         let corners = t.map(|i| screen[i as usize]);
-        scan_triangle(corners, x_from..x_to, h, 0.5, |px, py, z| {
+        scan_triangle(corners, x_from..x_to, h, 0.5, |px, py, z, _| {
             let k = py as usize * w as usize + px as usize;
             if z > depth[k] {
                 depth[k] = z;
@@ -164,17 +164,19 @@ fn shaded_colour(mesh: &TriMesh, t: &[u32; 3], shade: f64) -> [u8; 3] {
     label_colour(label).map(|c| (c * shade * 255.0).clamp(0.0, 255.0) as u8)
 }
 
-/// The triangle loop shared by every drawing here: calls `fill(column, row, z)` for each
+/// The triangle loop shared by every drawing here (and the demo scene's textured
+/// renderer): calls `fill(column, row, z, weights)` for each
 /// pixel of `columns` and rows `[0, rows)` whose sample point (its column and row plus
 /// `centre`: 0.5 for pixel corners at integers, 0 for OpenCV's pixel centres at
 /// integers) lies inside the triangle `corners` (x, y pixels; either winding), with `z`
-/// the corners' z interpolated linearly across the screen.
-fn scan_triangle(
+/// the corners' z interpolated linearly across the screen and `weights` the screen-space
+/// barycentric weights of the corners.
+pub(crate) fn scan_triangle(
     corners: [Vector3<f64>; 3],
     columns: std::ops::Range<u32>,
     rows: u32,
     centre: f64,
-    mut fill: impl FnMut(u32, u32, f64),
+    mut fill: impl FnMut(u32, u32, f64, [f64; 3]),
 ) {
     let [a, b, c] = corners;
     let area = edge(&a, &b, &c);
@@ -199,7 +201,7 @@ fn scan_triangle(
                 edge(&a, &b, &p) / area,
             );
             if w0 >= 0.0 && w1 >= 0.0 && w2 >= 0.0 {
-                fill(px, py, w0 * a.z + w1 * b.z + w2 * c.z);
+                fill(px, py, w0 * a.z + w1 * b.z + w2 * c.z, [w0, w1, w2]);
             }
         }
     }
@@ -221,7 +223,7 @@ pub fn silhouette(
             continue;
         };
         let corners = [a, b, c].map(|p| Vector3::new(p.x, p.y, 0.0));
-        scan_triangle(corners, 0..width, height, 0.0, |px, py, _| {
+        scan_triangle(corners, 0..width, height, 0.0, |px, py, _, _| {
             img.put_pixel(px, py, image::Luma([255]))
         });
     }
@@ -335,7 +337,7 @@ pub fn overlay_shaded(image: &RgbImage, mesh: &TriMesh, camera: &Camera, alpha: 
                 };
         let rgb = shaded_colour(mesh, t, shade);
         // Pixel centres at integers: the camera's (OpenCV's) convention.
-        scan_triangle([a, b, c], 0..w, h, 0.0, |px, py, inverse_depth| {
+        scan_triangle([a, b, c], 0..w, h, 0.0, |px, py, inverse_depth, _| {
             let k = py as usize * w as usize + px as usize;
             if inverse_depth > nearest[k] {
                 nearest[k] = inverse_depth;

@@ -144,13 +144,8 @@ pub fn write_picture(
         &[View::front(), View::left_side()],
         height.clamp(64, 8192),
     );
-    softcap::io::write_atomic(output, |out| {
-        let mut buf = std::io::Cursor::new(Vec::new());
-        img.write_to(&mut buf, image::ImageFormat::Png)
-            .map_err(std::io::Error::other)?;
-        out.write_all(buf.get_ref())
-    })
-    .with_context(|| format!("writing {}", output.display()))?;
+    softcap::io::write_png(output, &img)
+        .with_context(|| format!("writing {}", output.display()))?;
     println!(
         "{}: {}x{} picture",
         output.display(),

@@ -73,3 +73,18 @@ pub fn write_atomic(
     }
     Ok(())
 }
+
+/// Writes `img` (RGB, grey, …) as a PNG file, atomically.
+pub fn write_png<P>(
+    path: &Path,
+    img: &image::ImageBuffer<P, Vec<P::Subpixel>>,
+) -> Result<(), IoError>
+where
+    P: image::PixelWithColorType,
+    [P::Subpixel]: image::EncodableLayout,
+{
+    let mut buf = std::io::Cursor::new(Vec::new());
+    img.write_to(&mut buf, image::ImageFormat::Png)
+        .map_err(|e| IoError::format(path, format!("cannot encode PNG: {e}")))?;
+    write_atomic(path, |w| w.write_all(buf.get_ref()))
+}

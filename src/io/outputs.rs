@@ -20,7 +20,7 @@ use std::path::{Path, PathBuf};
 use super::motion::Motion;
 use super::report::{Thumbnail, write_report};
 use super::result::{ResultFile, RunInfo, write_result};
-use super::{IoError, bvh, gltf, joints, ply, pose as pose_io, write_atomic};
+use super::{IoError, bvh, gltf, joints, ply, pose as pose_io, write_png};
 use crate::capture::{Capture, CaptureError};
 use crate::field::PosedModel;
 use crate::mesh::{MeshOptions, extract};
@@ -257,12 +257,4 @@ pub fn write_overlays(
         files.push(path);
     }
     Ok(files)
-}
-
-/// Writes an image as PNG, atomically.
-pub fn write_png(path: &Path, img: &image::RgbImage) -> Result<(), IoError> {
-    let mut buf = std::io::Cursor::new(Vec::new());
-    img.write_to(&mut buf, image::ImageFormat::Png)
-        .map_err(|e| IoError::format(path, format!("cannot encode PNG: {e}")))?;
-    write_atomic(path, |w| w.write_all(buf.get_ref()))
 }

@@ -282,7 +282,7 @@ impl ResultFile {
 }
 
 /// World position of every joint (metres), by joint name.
-fn joints_by_name(model: &Model, pose: &Pose, shape: &Shape) -> BTreeMap<String, [f64; 3]> {
+pub fn joints_by_name(model: &Model, pose: &Pose, shape: &Shape) -> BTreeMap<String, [f64; 3]> {
     let posed = PosedModel::new(model, pose, shape);
     model
         .skeleton()

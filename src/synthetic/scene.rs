@@ -33,7 +33,7 @@ use rayon::prelude::*;
 use crate::calib::{Calibration, NamedCamera, write_calibration};
 use crate::camera::{Camera, CameraError};
 use crate::field::PosedModel;
-use crate::io::{IoError, write_atomic};
+use crate::io::{IoError, write_atomic, write_png};
 use crate::mesh::{MeshOptions, TriMesh, extract};
 use crate::model::Model;
 use crate::pose::{Pose, Shape};
@@ -351,20 +351,9 @@ impl Scene {
                         holdout_dir.clone()
                     };
                     let (image, mask) = body.render(&cam.camera, &room[k], &mut rng);
-                    write_png(
-                        &root
-                            .join("images")
-                            .join(&cam.name)
-                            .join(format!("{name}.png")),
-                        |out| image.write_to(out, image::ImageFormat::Png),
-                    )?;
-                    write_png(
-                        &root
-                            .join("masks")
-                            .join(&cam.name)
-                            .join(format!("{name}.png")),
-                        |out| mask.write_to(out, image::ImageFormat::Png),
-                    )?;
+                    let file = format!("{name}.png");
+                    write_png(&root.join("images").join(&cam.name).join(&file), &image)?;
+                    write_png(&root.join("masks").join(&cam.name).join(&file), &mask)?;
                 }
                 progress(done.fetch_add(1, std::sync::atomic::Ordering::Relaxed) + 1);
                 Ok(())
@@ -380,18 +369,7 @@ impl Scene {
             .iter()
             .zip(&self.poses)
             .map(|(name, pose)| {
-                let posed = PosedModel::new(&self.model, pose, &self.shape);
-                let joints: serde_json::Map<String, serde_json::Value> = self
-                    .model
-                    .skeleton()
-                    .joints()
-                    .iter()
-                    .enumerate()
-                    .map(|(j, joint)| {
-                        let p = posed.joint_position(j);
-                        (joint.name.clone(), serde_json::json!([p.x, p.y, p.z]))
-                    })
-                    .collect();
+                let joints = crate::io::result::joints_by_name(&self.model, pose, &self.shape);
                 serde_json::json!({
                     "name": name,
                     "translation_m": [pose.translation.x, pose.translation.y, pose.translation.z],
@@ -409,15 +387,6 @@ impl Scene {
         });
         serde_json::to_string_pretty(&value).unwrap_or_default()
     }
-}
-
-fn write_png(
-    path: &Path,
-    encode: impl FnOnce(&mut std::io::Cursor<Vec<u8>>) -> image::ImageResult<()>,
-) -> Result<(), IoError> {
-    let mut bytes = std::io::Cursor::new(Vec::new());
-    encode(&mut bytes).map_err(|e| IoError::format(path, format!("cannot encode PNG: {e}")))?;
-    write_atomic(path, |out| out.write_all(bytes.get_ref()))
 }
 
 /// World → camera rotation of a camera at `eye` looking at `target` with the world's
@@ -500,51 +469,25 @@ impl TexturedBody {
             depth.push(pc.z);
             pixel.push(if pc.z > 0.05 { camera.project(v) } else { None });
         }
-        // Nearest triangle per pixel and its perspective-correct barycentrics.
-        let mut nearest = vec![f64::INFINITY; w * h];
+        // Nearest triangle per pixel and its perspective-correct barycentrics: the
+        // corners carry 1/z, linear across the screen.
+        let mut nearest = vec![f64::NEG_INFINITY; w * h];
         let mut hit: Vec<Option<(usize, [f64; 3])>> = vec![None; w * h];
         let labels = self.mesh.labels.as_deref();
         for (t, tri) in self.mesh.triangles.iter().enumerate() {
             let [Some(a), Some(b), Some(c)] = tri.map(|i| pixel[i as usize]) else {
                 continue;
             };
-            let area = edge(&a, &b, &c);
-            if area.abs() < 1e-12 {
-                continue;
-            }
             let inv_z = tri.map(|i| 1.0 / depth[i as usize]);
-            let xmin = a.x.min(b.x).min(c.x).floor().max(0.0) as usize;
-            let xmax = a.x.max(b.x).max(c.x).ceil().min(w as f64 - 1.0);
-            let ymin = a.y.min(b.y).min(c.y).floor().max(0.0) as usize;
-            let ymax = a.y.max(b.y).max(c.y).ceil().min(h as f64 - 1.0);
-            if xmax < 0.0 || ymax < 0.0 {
-                continue;
-            }
-            for py in ymin..=ymax as usize {
-                for px in xmin..=xmax as usize {
-                    let p = Point2::new(px as f64, py as f64);
-                    let l = [
-                        edge(&b, &c, &p) / area,
-                        edge(&c, &a, &p) / area,
-                        edge(&a, &b, &p) / area,
-                    ];
-                    if l.iter().any(|&x| x < 0.0) {
-                        continue;
-                    }
-                    let iz = l[0] * inv_z[0] + l[1] * inv_z[1] + l[2] * inv_z[2];
-                    let z = 1.0 / iz;
-                    let k = py * w + px;
-                    if z < nearest[k] {
-                        nearest[k] = z;
-                        let bary = [
-                            l[0] * inv_z[0] * z,
-                            l[1] * inv_z[1] * z,
-                            l[2] * inv_z[2] * z,
-                        ];
-                        hit[k] = Some((t, bary));
-                    }
+            let corners = [(a, inv_z[0]), (b, inv_z[1]), (c, inv_z[2])]
+                .map(|(p, iz)| Vector3::new(p.x, p.y, iz));
+            crate::render::scan_triangle(corners, 0..WIDTH, HEIGHT, 0.0, |px, py, iz, l| {
+                let k = py as usize * w + px as usize;
+                if iz > nearest[k] {
+                    nearest[k] = iz;
+                    hit[k] = Some((t, [0, 1, 2].map(|i| l[i] * inv_z[i] / iz)));
                 }
-            }
+            });
         }
         let light = Vector3::new(0.3, -0.6, 0.75).normalize();
         let noise = Normal::new(0.0, PIXEL_NOISE).ok();
@@ -590,10 +533,6 @@ impl TexturedBody {
         }
         (image, mask)
     }
-}
-
-fn edge(a: &Point2<f64>, b: &Point2<f64>, p: &Point2<f64>) -> f64 {
-    (b.x - a.x) * (p.y - a.y) - (b.y - a.y) * (p.x - a.x)
 }
 
 /// Linear → sRGB.
