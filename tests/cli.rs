@@ -470,6 +470,56 @@ fn demo_renders_captures_and_recovers_its_synthetic_capture() {
         !out.status.success() && err.contains("--overwrite"),
         "{err}"
     );
+    // Bad frame rates and an output folder that cannot be made fail before any work,
+    // naming what is wrong.
+    let info = capture.join("capture.json");
+    let good = std::fs::read_to_string(&info).unwrap();
+    let blocker = dir.join("a_file");
+    std::fs::write(&blocker, "x").unwrap();
+    let cases: [(&str, Option<&str>, Vec<String>, &str); 4] = [
+        (
+            "fps -1 in capture.json",
+            Some("{ \"fps\": -1 }"),
+            vec![],
+            "capture.json",
+        ),
+        (
+            "capture.json not JSON",
+            Some("fps = 25"),
+            vec![],
+            "capture.json",
+        ),
+        ("--fps 0", None, vec!["--fps".into(), "0".into()], "--fps 0"),
+        (
+            "-o below a file",
+            None,
+            vec!["-o".into(), blocker.join("out").display().to_string()],
+            "cannot create the output folder",
+        ),
+    ];
+    for (what, text, extra, expected) in cases {
+        if let Some(t) = text {
+            std::fs::write(&info, t).unwrap();
+        }
+        let mut argv: Vec<String> = vec!["capture".into(), capture.display().to_string()];
+        if !extra.iter().any(|a| a == "-o") {
+            argv.extend(["-o".into(), dir.join("bad_out").display().to_string()]);
+        }
+        argv.extend(extra);
+        let out = Command::new(env!("CARGO_BIN_EXE_softcap"))
+            .args(&argv)
+            .output()
+            .unwrap();
+        let err = String::from_utf8_lossy(&out.stderr);
+        assert!(
+            !out.status.success() && err.contains(expected),
+            "{what}: {err}"
+        );
+        assert!(!err.contains("panicked"), "{what}: {err}");
+        std::fs::write(&info, &good).unwrap();
+    }
+    // Nothing was started: not even the output folder exists.
+    assert!(!dir.join("bad_out").exists());
     // A second demo into the same folder replaces the first.
     let again = softcap(&["demo", "--frames", "2", "-q", "-o", dir.to_str().unwrap()]);
     let _ = again;

@@ -287,6 +287,9 @@ fn prepare_output(args: &CaptureArgs) -> anyhow::Result<()> {
             removed.with_context(|| format!("removing the earlier run's {}", path.display()))?;
         }
     }
+    // Made now, so an output folder that cannot be written is found before the work.
+    std::fs::create_dir_all(out)
+        .with_context(|| format!("-o {}: cannot create the output folder", out.display()))?;
     Ok(())
 }
 
