@@ -1,5 +1,6 @@
 //! Joint centres per frame for biomechanics tools: TRC (the marker layout OpenSim and
-//! Pose2Sim read) and CSV.
+//! Pose2Sim read) and CSV. The same joint centres in C3D, in millimetres, are written by
+//! [`super::c3d::write_c3d`].
 //!
 //! Both hold, per frame, every joint centre of the fitted model in **metres**, in a
 //! **y-up** right-handed frame: a z-up capture world's (x, y, z) is written as
@@ -26,8 +27,9 @@ use super::motion::{Motion, check_motion, y_up_from_world};
 use super::{IoError, write_atomic};
 use crate::model::Model;
 
-/// Joint centres of every frame in the export frame (metres, y up).
-fn exported_positions(model: &Model, motion: &Motion) -> Vec<Vec<[f64; 3]>> {
+/// Joint centres of every frame in the export frame (metres, y up), per frame in joint
+/// order; shared with the C3D writer ([`super::c3d`]).
+pub(crate) fn exported_positions(model: &Model, motion: &Motion) -> Vec<Vec<[f64; 3]>> {
     let turn = y_up_from_world(model.up());
     (0..motion.frames.len())
         .map(|k| {

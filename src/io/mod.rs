@@ -4,6 +4,7 @@
 //! so an interrupted run never leaves a half-written output.
 
 pub mod bvh;
+pub mod c3d;
 pub mod gltf;
 pub mod joints;
 pub mod motion;

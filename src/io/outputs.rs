@@ -7,6 +7,7 @@
 //! OUT/motion.bvh           the fitted skeleton and motion, centimetres, y up (Blender, …)
 //! OUT/body.glb             the fitted skin, skinned, with the motion (glTF 2.0, y up)
 //! OUT/joints.trc, .csv     joint centres per frame, metres, y up (OpenSim, Pose2Sim)
+//! OUT/joints.c3d           the same joint centres as C3D, millimetres, y up (Visual3D, …)
 //! OUT/report.html          one offline page: plots of every frame's fit, shape, flags
 //! OUT/thumbnails/<cam>/<frame>.png  the shaded fit over a few frames, for the report
 //! OUT/meshes/<frame>.ply   with `meshes`: the world-frame skin per frame
@@ -20,7 +21,7 @@ use std::path::{Path, PathBuf};
 use super::motion::Motion;
 use super::report::{Thumbnail, write_report};
 use super::result::{ResultFile, RunInfo, write_result};
-use super::{IoError, bvh, gltf, joints, ply, pose as pose_io, write_atomic};
+use super::{IoError, bvh, c3d, gltf, joints, ply, pose as pose_io, write_atomic};
 use crate::capture::{Capture, CaptureError};
 use crate::field::PosedModel;
 use crate::mesh::{MeshOptions, extract};
@@ -76,11 +77,12 @@ impl Default for OutputOptions {
 
 /// The files of the output folder that [`write_outputs`] owns (relative paths): what
 /// an earlier run left and a new run with `--overwrite` replaces.
-pub const OWNED: [&str; 10] = [
+pub const OWNED: [&str; 11] = [
     "result.json",
     "poses",
     "joints.trc",
     "joints.csv",
+    "joints.c3d",
     "motion.bvh",
     "body.glb",
     "meshes",
@@ -117,6 +119,7 @@ pub fn write_outputs(
             joints::write_trc as fn(&Path, &Model, &Motion) -> Result<(), IoError>,
         ),
         ("joints.csv", joints::write_csv),
+        ("joints.c3d", c3d::write_c3d),
     ] {
         let path = dir.join(name);
         write(&path, model, &motion)?;
