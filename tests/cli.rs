@@ -427,7 +427,15 @@ fn demo_renders_captures_and_recovers_its_synthetic_capture() {
     );
     assert_eq!(result.model_sha256.len(), 64);
     assert!(result.frames.iter().all(|f| f.trusted));
-    for file in ["joints.trc", "joints.csv", "poses/000004.json"] {
+    for file in [
+        "joints.trc",
+        "joints.csv",
+        "joints.c3d",
+        "motion.bvh",
+        "body.glb",
+        "report.html",
+        "poses/000004.json",
+    ] {
         assert!(result_dir.join(file).is_file(), "{file}");
     }
     let scores: serde_json::Value =

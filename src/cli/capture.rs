@@ -121,7 +121,7 @@ pub struct CaptureArgs {
     /// No progress bars or stage lines (errors and the summary still print).
     #[arg(long, short)]
     quiet: bool,
-    /// Output folder: result.json, poses/, joints.trc/.csv, motion.bvh, body.glb,
+    /// Output folder: result.json, poses/, joints.trc/.csv/.c3d, motion.bvh, body.glb,
     /// report.html, and meshes/ and overlays/ when asked for (docs/results.md).
     #[arg(short, long)]
     output: PathBuf,
