@@ -86,27 +86,19 @@ fn outside(mask: &GrayImage) -> Vec<bool> {
     out
 }
 
-/// Keeps the first pixel of each `spacing`-cell, in raster order, at its centre moved by
-/// its offset (pixels).
-fn thin(pixels: Vec<((u32, u32), (f64, f64))>, spacing: u32, w: u32) -> Vec<Point2<f64>> {
+/// Keeps the first pixel of each `spacing`-cell, in raster order.
+fn thin(pixels: Vec<(u32, u32)>, spacing: u32, w: u32) -> Vec<Point2<f64>> {
     let spacing = spacing.max(1);
     let cells_w = w.div_ceil(spacing);
     let mut taken = std::collections::HashSet::new();
     pixels
         .into_iter()
-        .filter(|&((x, y), _)| taken.insert((y / spacing) * cells_w + x / spacing))
-        .map(|((x, y), (dx, dy))| Point2::new(x as f64 + dx, y as f64 + dy))
+        .filter(|&(x, y)| taken.insert((y / spacing) * cells_w + x / spacing))
+        .map(|(x, y)| Point2::new(x as f64, y as f64))
         .collect()
 }
 
-/// The outer contour of a mask, thinned: one point per foreground pixel that touches the
-/// outside (4-neighbours), placed on the mask's boundary rather than at the pixel's
-/// centre — the mean of the midpoints between its centre and its outside neighbours'
-/// (half a pixel out across a straight edge, a quarter pixel along each axis at a
-/// corner). A mask marks the pixels whose centre the body covers, so the body's outline
-/// runs between the last pixel centre inside and the first outside; contour points at
-/// the inside centres would shrink every silhouette by half a pixel, a width error of
-/// 1 / (width in pixels) — 8 % on a limb 13 pixels wide.
+/// Outer-contour pixels of a mask, thinned.
 pub fn outer_contour(mask: &GrayImage, options: &ContourOptions) -> Vec<Point2<f64>> {
     let (w, h) = mask.dimensions();
     if w == 0 || h == 0 {
@@ -127,17 +119,8 @@ pub fn outer_contour(mask: &GrayImage, options: &ContourOptions) -> Vec<Point2<f
                     || ny >= h as i64
                     || out[(ny as u32 * w + nx as u32) as usize]
             };
-            let outward: Vec<(f64, f64)> = [(-1, 0), (1, 0), (0, -1), (0, 1)]
-                .into_iter()
-                .filter(|&(dx, dy)| touches(dx, dy))
-                .map(|(dx, dy)| (0.5 * dx as f64, 0.5 * dy as f64))
-                .collect();
-            if !outward.is_empty() {
-                let n = outward.len() as f64;
-                let (sx, sy) = outward
-                    .iter()
-                    .fold((0.0, 0.0), |(a, b), (dx, dy)| (a + dx, b + dy));
-                pixels.push(((x, y), (sx / n, sy / n)));
+            if touches(-1, 0) || touches(1, 0) || touches(0, -1) || touches(0, 1) {
+                pixels.push((x, y));
             }
         }
     }
@@ -156,7 +139,6 @@ pub fn background_band(mask: &GrayImage, options: &ContourOptions) -> Vec<Point2
             let i = (y * w + x) as usize;
             near[i] && !fg[i]
         })
-        .map(|p| (p, (0.0, 0.0)))
         .collect();
     thin(pixels, options.spacing, w)
 }
@@ -179,7 +161,6 @@ pub fn model_outside_mask(
     let pixels = (0..h)
         .flat_map(|y| (0..w).map(move |x| (x, y)))
         .filter(|&(x, y)| is_fg(model, x, y) && !near[(y * w + x) as usize])
-        .map(|p| (p, (0.0, 0.0)))
         .collect();
     thin(pixels, spacing, w)
 }
@@ -288,37 +269,6 @@ mod tests {
         assert!(c.len() > 100 && c.len() < 180, "{}", c.len());
         let thinned = outer_contour(&ring(), &ContourOptions::default());
         assert!(thinned.len() < c.len() / 2);
-    }
-
-    #[test]
-    fn contour_points_lie_on_the_masks_edge_not_inside_it() {
-        // A bar covering pixel centres 10..=29 in x: its edges are at x = 9.5 and 29.5.
-        let bar = GrayImage::from_fn(40, 40, |x, y| {
-            Luma([if (10..30).contains(&x) && (5..35).contains(&y) {
-                255
-            } else {
-                0
-            }])
-        });
-        let c = outer_contour(
-            &bar,
-            &ContourOptions {
-                spacing: 1,
-                ..Default::default()
-            },
-        );
-        let sides: Vec<f64> = c
-            .iter()
-            .filter(|p| p.y > 6.0 && p.y < 33.0)
-            .map(|p| p.x)
-            .collect();
-        assert!(!sides.is_empty());
-        assert!(sides.iter().all(|&x| x == 9.5 || x == 29.5), "{sides:?}");
-        // A corner pixel's point lies on the diagonal between its two edges' midpoints.
-        assert!(
-            c.iter()
-                .any(|p| (p.x - 9.75).abs() < 1e-12 && (p.y - 4.75).abs() < 1e-12)
-        );
     }
 
     #[test]
