@@ -33,7 +33,7 @@ use plotters::coord::Shift;
 use plotters::prelude::*;
 use plotters::style::text_anchor::{HPos, Pos, VPos};
 
-use super::result::ResultFile;
+use super::result::{ResultFile, ResultFrame};
 use super::{IoError, write_atomic};
 use crate::model::Model;
 use crate::pose::{SHAPE_MAX, SHAPE_MIN};
@@ -125,14 +125,7 @@ pub fn report_html(
         .collect();
     let residuals = residual_kinds
         .iter()
-        .map(|kind| Series {
-            name: (*kind).clone(),
-            values: result
-                .frames
-                .iter()
-                .map(|f| f.residual_rms.get(*kind).copied())
-                .collect(),
-        })
+        .map(|kind| Series::per_frame(kind, result, |f| f.residual_rms.get(*kind).copied()))
         .collect();
     html.push_str(&per_frame(
         "plot-residuals",
@@ -141,14 +134,9 @@ pub fn report_html(
         residuals,
         YRange::FromZero,
     ));
-    let points = vec![Series {
-        name: "points".into(),
-        values: result
-            .frames
-            .iter()
-            .map(|f| Some(f.points as f64))
-            .collect(),
-    }];
+    let points = vec![Series::per_frame("points", result, |f| {
+        Some(f.points as f64)
+    })];
     html.push_str(&per_frame(
         "plot-points",
         "3-D points used",
@@ -171,13 +159,10 @@ pub fn report_html(
             .unwrap_or_else(|| format!("view {k}"))
     };
     let rays = (0..views)
-        .map(|k| Series {
-            name: format!("camera {}", view_name(k)),
-            values: result
-                .frames
-                .iter()
-                .map(|f| f.rays.get(k).map(|&r| r as f64))
-                .collect(),
+        .map(|k| {
+            Series::per_frame(&format!("camera {}", view_name(k)), result, |f| {
+                f.rays.get(k).map(|&r| r as f64)
+            })
         })
         .collect();
     html.push_str(&per_frame(
@@ -187,14 +172,9 @@ pub fn report_html(
         rays,
         YRange::FromZero,
     ));
-    let iterations = vec![Series {
-        name: "iterations".into(),
-        values: result
-            .frames
-            .iter()
-            .map(|f| Some(f.iterations as f64))
-            .collect(),
-    }];
+    let iterations = vec![Series::per_frame("iterations", result, |f| {
+        Some(f.iterations as f64)
+    })];
     html.push_str(&per_frame(
         "plot-iterations",
         "Levenberg–Marquardt iterations of the tracking fit",
@@ -203,13 +183,10 @@ pub fn report_html(
         YRange::FromZero,
     ));
     let iou = (0..views)
-        .map(|k| Series {
-            name: format!("camera {}", view_name(k)),
-            values: result
-                .frames
-                .iter()
-                .map(|f| f.iou.get(k).copied().flatten())
-                .collect(),
+        .map(|k| {
+            Series::per_frame(&format!("camera {}", view_name(k)), result, |f| {
+                f.iou.get(k).copied().flatten()
+            })
         })
         .collect();
     let sources: BTreeSet<&str> = result.frames.iter().map(|f| f.iou_from.as_str()).collect();
@@ -234,14 +211,7 @@ pub fn report_html(
     for (k, (title, names)) in angle_groups(model, result).into_iter().enumerate() {
         let series = names
             .iter()
-            .map(|name| Series {
-                name: name.clone(),
-                values: result
-                    .frames
-                    .iter()
-                    .map(|f| f.angles_deg.get(name).copied())
-                    .collect(),
-            })
+            .map(|name| Series::per_frame(name, result, |f| f.angles_deg.get(name).copied()))
             .collect();
         html.push_str(&per_frame(
             &format!("plot-angles-{k}"),
@@ -413,6 +383,20 @@ impl<'de> serde::Deserialize<'de> for Stages {
 struct Series {
     name: String,
     values: Vec<Option<f64>>,
+}
+
+impl Series {
+    /// One value per frame of `result`.
+    fn per_frame(
+        name: &str,
+        result: &ResultFile,
+        value: impl Fn(&ResultFrame) -> Option<f64>,
+    ) -> Series {
+        Series {
+            name: name.into(),
+            values: result.frames.iter().map(value).collect(),
+        }
+    }
 }
 
 /// The vertical extent of a plot.
