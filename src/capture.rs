@@ -251,11 +251,19 @@ impl Capture {
     }
 
     /// The image file of camera `cam` (calibration index) in frame `index`.
-    fn image_path(&self, cam: usize, index: usize) -> PathBuf {
+    pub(crate) fn image_path(&self, cam: usize, index: usize) -> PathBuf {
         self.root
             .join("images")
             .join(self.calibration.name(cam))
             .join(&self.files[cam][index])
+    }
+
+    /// The mask file of camera `cam` (calibration index) in frame `index`.
+    pub(crate) fn mask_path(&self, cam: usize, index: usize) -> PathBuf {
+        self.root
+            .join("masks")
+            .join(self.calibration.name(cam))
+            .join(format!("{}.png", self.frames[index]))
     }
 
     /// The image size (width, height) of every camera in `frame`, in calibration order,

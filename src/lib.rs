@@ -46,6 +46,7 @@ pub mod model;
 pub mod observation;
 pub mod pipeline;
 pub mod pose;
+pub mod preflight;
 pub mod primitive;
 pub mod render;
 pub mod skeleton;

@@ -34,8 +34,24 @@ enum Command {
     Stereo(cli::vision::StereoArgs),
 }
 
-fn main() -> anyhow::Result<()> {
+/// Exit status: 0 done, 1 nothing computed (an error), 2 a command line clap cannot
+/// parse, 3 a result written whose frames are not all trusted (docs/results.md).
+fn main() -> std::process::ExitCode {
     let args = Args::parse();
+    match run(args) {
+        Ok(()) => std::process::ExitCode::SUCCESS,
+        Err(e) => {
+            eprintln!("Error: {e:?}");
+            std::process::ExitCode::from(if e.downcast_ref::<cli::Untrusted>().is_some() {
+                3
+            } else {
+                1
+            })
+        }
+    }
+}
+
+fn run(args: Args) -> anyhow::Result<()> {
     match args.command {
         Command::Demo(args) => cli::demo::run(args),
         Command::Capture(args) => cli::capture::run(args),

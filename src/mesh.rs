@@ -39,6 +39,31 @@ impl Default for MeshOptions {
     }
 }
 
+/// Bytes per grid sample while a segment is meshed: its field value (`f32`) and the
+/// surface-nets index of the sample (`u32`).
+const BYTES_PER_SAMPLE: u64 = 8;
+
+/// The memory [`extract`] needs at most, bytes: the largest segments' grids, as many
+/// at once as there are worker threads (segments are meshed in parallel). Grows as
+/// `1 / voxel³`: halving the voxel takes 8 times more.
+pub fn memory_estimate(posed: &PosedModel, options: &MeshOptions) -> u64 {
+    let h = options.voxel;
+    let mut grids: Vec<u64> = (0..posed.model().segments().len())
+        .filter_map(|s| surface_box(posed, s))
+        .map(|(lo, hi)| {
+            (0..3)
+                .map(|k| ((hi[k] - lo[k]) / h).ceil().min(1e7) as u64 + 5)
+                .fold(1u64, u64::saturating_mul)
+                .saturating_mul(BYTES_PER_SAMPLE)
+        })
+        .collect();
+    grids.sort_unstable_by(|a, b| b.cmp(a));
+    grids
+        .into_iter()
+        .take(rayon::current_num_threads().max(1))
+        .fold(0u64, u64::saturating_add)
+}
+
 /// Extracts the skin of a posed model as a triangle mesh (world frame, metres,
 /// counter-clockwise seen from outside), with each vertex labelled by its segment.
 pub fn extract(posed: &PosedModel, options: &MeshOptions) -> TriMesh {

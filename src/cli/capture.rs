@@ -2,19 +2,21 @@
 //! [`CaptureOptions`], [`reconstruct`], then the files.
 
 use std::path::PathBuf;
+use std::sync::{Arc, Mutex};
 use std::time::Instant;
 
 use anyhow::Context;
 use clap::Args as ClapArgs;
 use indicatif::ProgressBar;
 use softcap::capture::Capture;
+use softcap::io::checkpoint::{self as checkpoint_io, CheckpointFile};
 use softcap::io::outputs::{OWNED, OutputOptions, OverlayStyle, write_outputs};
 use softcap::io::pose as pose_io;
 use softcap::io::result::{ResultFile, RunInfo, read_result, write_result};
 use softcap::model::Model;
 use softcap::pipeline::{
-    CaptureOptions, InitSource, Progress, Reconstruction, ShapePolicy, SilhouetteSource,
-    reconstruct,
+    CaptureOptions, Checkpoint, InitSource, Progress, Reconstruction, ShapePolicy,
+    SilhouetteSource, reconstruct,
 };
 use softcap::pose::Pose;
 use softcap::skeleton::Axis;
@@ -116,8 +118,13 @@ pub struct CaptureArgs {
     #[arg(long)]
     keep_going: bool,
     /// Replace the outputs of an earlier run in the output folder.
-    #[arg(long)]
+    #[arg(long, conflicts_with = "resume")]
     overwrite: bool,
+    /// Continue the interrupted run whose outputs are in the output folder (its
+    /// checkpoint.json), with the same options: the initialization and the frames it
+    /// tracked are not done again, and the result is the uninterrupted run's.
+    #[arg(long)]
+    resume: bool,
     /// No progress bars or stage lines (errors and the summary still print).
     #[arg(long, short)]
     quiet: bool,
@@ -135,6 +142,12 @@ fn lambda(name: &str, v: f64) -> anyhow::Result<f64> {
     Ok(v)
 }
 
+/// The most worker threads `--threads` may ask for.
+const MAX_THREADS: usize = 1024;
+
+/// The most refinement rounds `--rounds` may ask for.
+const MAX_ROUNDS: usize = 20;
+
 /// The options the arguments ask for.
 fn options(args: &CaptureArgs, capture: &Capture, model: &Model) -> anyhow::Result<CaptureOptions> {
     let mut options = CaptureOptions {
@@ -144,9 +157,25 @@ fn options(args: &CaptureArgs, capture: &Capture, model: &Model) -> anyhow::Resu
         ..CaptureOptions::default()
     };
     anyhow::ensure!(args.frames != Some(0), "--frames 0: use at least 1 frame");
+    if let Some(n) = args.frames {
+        let has = capture.frames().len();
+        anyhow::ensure!(
+            n <= has,
+            "--frames {n}: {} has only {has} frame{}; give at most {has}, or leave --frames out to use them all",
+            args.capture.display(),
+            if has == 1 { "" } else { "s" }
+        );
+    }
+    if let Some(n) = args.threads {
+        anyhow::ensure!(
+            (1..=MAX_THREADS).contains(&n),
+            "--threads {n}: use 1 to {MAX_THREADS} worker threads"
+        );
+    }
     anyhow::ensure!(
-        args.threads != Some(0),
-        "--threads 0: use at least 1 thread"
+        args.rounds <= MAX_ROUNDS,
+        "--rounds {}: use 0 to {MAX_ROUNDS} rounds of contours and global fit",
+        args.rounds
     );
     let ev = &mut options.evidence;
     ev.use_masks = !args.ignore_masks;
@@ -257,7 +286,8 @@ fn prepare_output(args: &CaptureArgs) -> anyhow::Result<()> {
         "-o {}: is the capture folder itself; give another folder for the outputs",
         out.display()
     );
-    for input in [&args.init, &args.shape_from].into_iter().flatten() {
+    let model = Some(args.model.clone()).filter(|m| m.exists());
+    for input in [&args.init, &args.shape_from, &model].into_iter().flatten() {
         anyhow::ensure!(
             !same(out, input) && !same(&out.join("result.json"), input),
             "-o {}: would overwrite the input {}; give another folder",
@@ -270,6 +300,10 @@ fn prepare_output(args: &CaptureArgs) -> anyhow::Result<()> {
         .copied()
         .filter(|f| out.join(f).exists())
         .collect();
+    if args.resume {
+        // The folder's outputs are the interrupted run's own.
+        return Ok(());
+    }
     if !earlier.is_empty() {
         anyhow::ensure!(
             args.overwrite,
@@ -291,6 +325,116 @@ fn prepare_output(args: &CaptureArgs) -> anyhow::Result<()> {
     std::fs::create_dir_all(out)
         .with_context(|| format!("-o {}: cannot create the output folder", out.display()))?;
     Ok(())
+}
+
+/// The interrupted run's checkpoint in the output folder, which must have been made
+/// with the same options (`--threads` may differ).
+fn checkpoint_to_resume(args: &CaptureArgs, run: &serde_json::Value) -> anyhow::Result<Checkpoint> {
+    let path = args.output.join(checkpoint_io::FILE_NAME);
+    if !path.is_file() {
+        let finished = read_result(&args.output.join("result.json")).is_ok_and(|r| r.complete);
+        anyhow::bail!(
+            "--resume: {} does not exist, so there is no interrupted run to continue{}",
+            path.display(),
+            if finished {
+                " (the run in that folder finished; pass --overwrite to run again)"
+            } else {
+                "; run without --resume"
+            }
+        );
+    }
+    let file = checkpoint_io::read_checkpoint(&path)?;
+    let strip = |v: &serde_json::Value| {
+        let mut o = v.get("options").cloned().unwrap_or_default();
+        if let Some(map) = o.as_object_mut() {
+            map.remove("threads");
+        }
+        o
+    };
+    let (was, now) = (strip(&file.run), strip(run));
+    if was != now {
+        let differ: Vec<String> = now
+            .as_object()
+            .into_iter()
+            .flatten()
+            .filter(|(k, v)| was.get(k.as_str()) != Some(v))
+            .map(|(k, v)| {
+                format!(
+                    "{k} {} (was {})",
+                    v,
+                    was.get(k.as_str()).unwrap_or(&serde_json::Value::Null)
+                )
+            })
+            .collect();
+        anyhow::bail!(
+            "--resume: {} belongs to a run with other options ({}); resume with the options it was started with, or pass --overwrite to start again",
+            path.display(),
+            differ.join(", ")
+        );
+    }
+    Ok(file.checkpoint)
+}
+
+/// The run's state so far, saved as result.json (the tracked poses, `complete: false`)
+/// and checkpoint.json while the run goes on: after initialization, at most every two
+/// seconds while tracking, and when the run is interrupted.
+struct Partial {
+    dir: PathBuf,
+    model: Model,
+    cameras: Vec<String>,
+    info: RunInfo,
+    checkpoint: Option<Checkpoint>,
+    tracked: Vec<Option<(String, Pose)>>,
+    /// The final outputs are written: nothing is left to save.
+    finished: bool,
+}
+
+impl Partial {
+    fn save(&self) -> anyhow::Result<()> {
+        let Some(checkpoint) = &self.checkpoint else {
+            return Ok(());
+        };
+        checkpoint_io::write_checkpoint(
+            &self.dir.join(checkpoint_io::FILE_NAME),
+            &CheckpointFile {
+                run: self.info.run.clone(),
+                checkpoint: checkpoint.clone(),
+            },
+        )?;
+        let done: Vec<(String, Pose)> = self.tracked.iter().flatten().cloned().collect();
+        let file = ResultFile::unfinished(
+            &self.model,
+            &self.cameras,
+            &checkpoint.shape(),
+            &done,
+            &self.info,
+        );
+        write_result(&self.dir.join("result.json"), &file)?;
+        Ok(())
+    }
+}
+
+/// Saves the run's state on SIGINT, SIGTERM or SIGHUP, then exits with status 130.
+fn save_when_interrupted(partial: Arc<Mutex<Partial>>) -> anyhow::Result<()> {
+    ctrlc::set_handler(move || {
+        let state = partial.lock().unwrap_or_else(|e| e.into_inner());
+        if !state.finished {
+            match (&state.checkpoint, state.save()) {
+                (Some(c), Ok(())) => eprintln!(
+                    "\ninterrupted: {} of {} frames tracked are saved in {}; rerun the same command with --resume to continue",
+                    c.tracked_count(),
+                    c.frames.len(),
+                    state.dir.join(checkpoint_io::FILE_NAME).display()
+                ),
+                (None, _) => eprintln!(
+                    "\ninterrupted during initialization: nothing was saved to resume from"
+                ),
+                (Some(_), Err(e)) => eprintln!("\ninterrupted, and saving the run failed: {e:#}"),
+            }
+        }
+        std::process::exit(130);
+    })
+    .context("installing the interruption handler")
 }
 
 /// The command line and the options that shape the result, for result.json.
@@ -331,16 +475,38 @@ pub fn run(args: CaptureArgs) -> anyhow::Result<()> {
     let capture = Capture::open(&args.capture)?;
     let options = options(&args, &capture, &model)?;
     let (fps, fps_from) = frame_rate(&args, &capture)?;
+    // The whole capture is checked before the output folder is touched.
+    let scope = softcap::preflight::CheckScope {
+        frames: options.max_frames,
+        masks: capture.has_masks(),
+    };
+    let warnings = softcap::preflight::check_capture(&capture, scope)?;
+    for warning in &warnings {
+        eprintln!("warning: {warning}");
+    }
     prepare_output(&args)?;
     let info = RunInfo {
         fps,
         fps_from: fps_from.into(),
         run: run_record(&args, fps),
     };
+    let mut options = options;
+    if args.resume {
+        options.resume = Some(checkpoint_to_resume(&args, &info.run)?);
+    }
     let quiet = args.quiet;
-    let cameras = capture.calibration().names();
-    let result_path = args.output.join("result.json");
-    let mut tracked: Vec<Option<(String, Pose)>> = Vec::new();
+    let frames = options.max_frames.unwrap_or(capture.frames().len());
+    let partial = Arc::new(Mutex::new(Partial {
+        dir: args.output.clone(),
+        model: model.clone(),
+        cameras: capture.calibration().names(),
+        info: info.clone(),
+        checkpoint: options.resume.clone(),
+        tracked: vec![None; frames],
+        finished: false,
+    }));
+    save_when_interrupted(partial.clone())?;
+    let lock = || partial.lock().unwrap_or_else(|e| e.into_inner());
     let mut last_write = Instant::now();
     let mut write_error: Option<anyhow::Error> = None;
     let mut bar: Option<ProgressBar> = None;
@@ -357,26 +523,40 @@ pub fn run(args: CaptureArgs) -> anyhow::Result<()> {
                 b.inc(1);
             }
         }
+        Progress::Checkpoint(checkpoint) => {
+            let mut state = lock();
+            state.checkpoint = Some(checkpoint.clone());
+            // Initialization is the costliest stage: saved at once.
+            last_write = Instant::now() - std::time::Duration::from_secs(3);
+        }
         Progress::Tracked {
             index,
             frame,
             pose,
-            shape,
+            state: tracked,
+            ..
         } => {
-            if tracked.len() <= index {
-                tracked.resize(index + 1, None);
+            let mut state = lock();
+            if let Some(slot) = state.tracked.get_mut(index) {
+                *slot = Some((frame.to_string(), pose.clone()));
             }
-            tracked[index] = Some((frame.to_string(), pose.clone()));
-            // The result so far, at most every two seconds: a killed run keeps it.
+            if let Some(slot) = state
+                .checkpoint
+                .as_mut()
+                .and_then(|c| c.tracked.get_mut(index))
+            {
+                *slot = Some(tracked.clone());
+            }
+            // At most every two seconds: a killed run keeps what was saved.
             if last_write.elapsed().as_secs_f64() > 2.0 && write_error.is_none() {
-                let done: Vec<(String, Pose)> = tracked.iter().flatten().cloned().collect();
-                let file = ResultFile::unfinished(&model, &cameras, shape, &done, &info);
-                if let Err(e) = write_result(&result_path, &file) {
-                    write_error = Some(e.into());
+                if let Err(e) = state.save() {
+                    write_error = Some(e);
                 }
                 last_write = Instant::now();
             }
         }
+        // The check's warnings, repeated by the library, were printed already.
+        Progress::Note(n) if warnings.contains(&n) => {}
         Progress::Note(n) => progress::note(quiet, bar.as_ref(), &n),
     };
     let result = reconstruct(&capture, &model, &options, &mut progress)
@@ -399,6 +579,8 @@ pub fn run(args: CaptureArgs) -> anyhow::Result<()> {
     };
     let t = Instant::now();
     let mut writing: Option<ProgressBar> = None;
+    // Under the lock: an interruption now waits for the outputs, then has nothing to do.
+    let mut state = lock();
     write_outputs(
         &args.output,
         &model,
@@ -417,18 +599,26 @@ pub fn run(args: CaptureArgs) -> anyhow::Result<()> {
     if let Some(b) = writing {
         b.finish_and_clear();
     }
+    state.finished = true;
+    let checkpoint = args.output.join(checkpoint_io::FILE_NAME);
+    if checkpoint.exists() {
+        std::fs::remove_file(&checkpoint)
+            .with_context(|| format!("removing the finished run's {}", checkpoint.display()))?;
+    }
+    drop(state);
     let write_s = t.elapsed().as_secs_f64();
     report(&model, &result);
     println!("writing the outputs: {write_s:.1} s");
     let flagged: Vec<&str> = result.flagged().map(|f| f.name.as_str()).collect();
-    println!("result in {}", result_path.display());
+    println!("result in {}", args.output.join("result.json").display());
     if !flagged.is_empty() && !args.keep_going {
-        anyhow::bail!(
+        return Err(super::Untrusted(format!(
             "{} of {} frames are flagged (not trusted): {} — see their flags above and in result.json; pass --keep-going to exit 0 anyway",
             flagged.len(),
             result.frames.len(),
             summarize(&flagged)
-        );
+        ))
+        .into());
     }
     Ok(())
 }

@@ -50,7 +50,13 @@ pub struct FitArgs {
     output: PathBuf,
 }
 
+/// Points a fit needs per free parameter: fewer leave the pose undetermined.
+const POINTS_PER_PARAMETER: usize = 3;
+
 pub fn run(args: FitArgs) -> anyhow::Result<()> {
+    let mut inputs = vec![args.cloud.as_path(), args.model.as_path()];
+    inputs.extend(args.init.as_deref());
+    super::distinct_output(&args.output, &inputs)?;
     let model = super::load_model(&args.model)?.with_up(args.up.into());
     let layout = model.layout();
     let points = ply::read_points(&args.cloud)?;
@@ -113,6 +119,14 @@ pub fn run(args: FitArgs) -> anyhow::Result<()> {
     if args.shape {
         free.extend(layout.pose_len()..layout.len());
     }
+    let needed = POINTS_PER_PARAMETER * free.len();
+    anyhow::ensure!(
+        cloud.points().len() >= needed,
+        "{}: {} usable points for a fit of {} parameters; it needs at least {needed} ({POINTS_PER_PARAMETER} per parameter)",
+        args.cloud.display(),
+        cloud.points().len(),
+        free.len()
+    );
     let seq = SequenceLayout::new(&model, 1);
     let frames = [Frame {
         observations: vec![&cloud],
@@ -125,7 +139,6 @@ pub fn run(args: FitArgs) -> anyhow::Result<()> {
         &FitOptions::default(),
     );
     let (pose, shape) = Pose::from_params(layout, &seq.frame_params(&result.params, 0));
-    pose_io::write_pose(&args.output, &model, &pose, &shape)?;
     for (residual, r) in &result.stages {
         println!(
             "stage {residual:?}: {} iterations, cost {:.4e} -> {:.4e}, {:?}",
@@ -133,14 +146,19 @@ pub fn run(args: FitArgs) -> anyhow::Result<()> {
         );
     }
     println!(
-        "{} points, {:.1} % within {:.0} mm of the fitted skin; pose written to {}",
+        "{} points, {:.1} % within {:.0} mm of the fitted skin",
         cloud.points().len(),
         result.inlier_fraction[0] * 100.0,
         FitOptions::default().inlier_distance * 1e3,
-        args.output.display()
     );
-    match result.failure {
-        Some(why) => anyhow::bail!("the fit failed: {why}"),
-        None => Ok(()),
+    // A failed fit writes no pose file: one would look like a result.
+    if let Some(why) = result.failure {
+        anyhow::bail!(
+            "the fit failed: {why}; no pose written to {}",
+            args.output.display()
+        );
     }
+    pose_io::write_pose(&args.output, &model, &pose, &shape)?;
+    println!("pose written to {}", args.output.display());
+    Ok(())
 }

@@ -26,6 +26,45 @@ pub fn load_model(arg: &Path) -> anyhow::Result<Model> {
     Model::from_toml_file(arg).with_context(|| format!("loading model {}", arg.display()))
 }
 
+/// A run that wrote its result, some of whose frames are not trusted: exit status 3.
+#[derive(Debug)]
+pub struct Untrusted(pub String);
+
+impl std::fmt::Display for Untrusted {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.write_str(&self.0)
+    }
+}
+
+impl std::error::Error for Untrusted {}
+
+/// Whether two paths name the same existing file or folder.
+pub fn same_file(a: &Path, b: &Path) -> bool {
+    match (a.canonicalize(), b.canonicalize()) {
+        (Ok(a), Ok(b)) => a == b,
+        _ => false,
+    }
+}
+
+/// Refuses an output file that is one of the command's inputs (it would be destroyed)
+/// or a folder.
+pub fn distinct_output(output: &Path, inputs: &[&Path]) -> anyhow::Result<()> {
+    anyhow::ensure!(
+        !output.is_dir(),
+        "-o {}: is a folder; give a file name for the output",
+        output.display()
+    );
+    for input in inputs {
+        anyhow::ensure!(
+            !same_file(output, input),
+            "-o {}: is the input {}; writing there would destroy it, give another output file",
+            output.display(),
+            input.display()
+        );
+    }
+    Ok(())
+}
+
 /// The library's overlays ([`softcap::io::outputs::write_overlays`]), for the commands.
 pub fn write_overlays(
     dir: &Path,

@@ -54,6 +54,12 @@ pub enum ModelCommand {
     },
 }
 
+/// The most memory `model mesh` may take for its grids, bytes.
+const MESH_MEMORY_LIMIT: u64 = 2_000_000_000;
+
+/// The tallest picture `model picture` draws, pixels.
+const MAX_PICTURE_HEIGHT: u32 = 8192;
+
 pub fn run(cmd: ModelCommand) -> anyhow::Result<()> {
     match cmd {
         ModelCommand::Check { model } => {
@@ -72,10 +78,25 @@ pub fn run(cmd: ModelCommand) -> anyhow::Result<()> {
             let (p, s) = pose_or_rest(&m, pose.as_deref())?;
             anyhow::ensure!(
                 voxel > 0.0 && voxel.is_finite(),
-                "--voxel must be a positive length in metres"
+                "--voxel {voxel}: must be a positive length in metres"
             );
+            super::distinct_output(&output, &[&model])?;
             let posed = PosedModel::new(&m, &p, &s);
-            let mesh = mesh::extract(&posed, &MeshOptions { voxel });
+            let options = MeshOptions { voxel };
+            let need = mesh::memory_estimate(&posed, &options);
+            if need > MESH_MEMORY_LIMIT {
+                // Memory grows as voxel⁻³: the voxel that fits the limit.
+                let fits = voxel * (need as f64 / MESH_MEMORY_LIMIT as f64).cbrt();
+                anyhow::bail!(
+                    "--voxel {voxel}: meshing `{}` on a {:.2} mm grid needs about {:.1} GB, above the {} GB softcap allows; use --voxel {:.4} or more",
+                    m.name,
+                    voxel * 1e3,
+                    need as f64 / 1e9,
+                    MESH_MEMORY_LIMIT / 1_000_000_000,
+                    (fits * 1e4).ceil() / 1e4
+                );
+            }
+            let mesh = mesh::extract(&posed, &options);
             ply::write_mesh(&output, &mesh)?;
             println!(
                 "{}: {} vertices, {} triangles",
@@ -92,6 +113,11 @@ pub fn run(cmd: ModelCommand) -> anyhow::Result<()> {
             up,
             height,
         } => {
+            anyhow::ensure!(
+                (16..=MAX_PICTURE_HEIGHT).contains(&height),
+                "--height {height}: must be 16 to {MAX_PICTURE_HEIGHT} pixels"
+            );
+            super::distinct_output(&output, &[&model])?;
             let m = super::load_model(&model)?.with_up(world_up(up, pose.as_deref())?);
             let (p, s) = pose_or_rest(&m, pose.as_deref())?;
             write_picture(&m, &p, &s, &output, height)

@@ -18,23 +18,65 @@ pub struct MatchArgs {
     #[arg(long)]
     window_radius: Option<usize>,
     /// Smallest accepted NCC score.
-    #[arg(long)]
+    #[arg(long, allow_negative_numbers = true)]
     min_ncc: Option<f32>,
     /// Uniqueness margin (0 disables).
-    #[arg(long)]
+    #[arg(long, allow_negative_numbers = true)]
     uniqueness: Option<f32>,
     /// Smallest standard deviation of a window's signal.
-    #[arg(long)]
+    #[arg(long, allow_negative_numbers = true)]
     min_texture: Option<f32>,
     /// Shiftable-window radius, pixels (0 = centred windows only).
     #[arg(long)]
     window_shift: Option<usize>,
     /// Clip of the Sobel prefilter (0 = correlate grey levels).
-    #[arg(long)]
+    #[arg(long, allow_negative_numbers = true)]
     prefilter_cap: Option<f32>,
 }
 
 impl MatchArgs {
+    /// Checks each given value's range, naming the option as the user typed it.
+    fn check(&self) -> anyhow::Result<()> {
+        use softcap::stereo::ncc::{MAX_RADIUS, MAX_SHIFT};
+        if let Some(r) = self.window_radius {
+            anyhow::ensure!(
+                (1..=MAX_RADIUS).contains(&r),
+                "--window-radius {r}: must be 1 to {MAX_RADIUS} pixels (the window is 2r+1 pixels wide)"
+            );
+        }
+        if let Some(v) = self.min_ncc {
+            anyhow::ensure!(
+                (-1.0..=1.0).contains(&v),
+                "--min-ncc {v}: must be a correlation score from -1 to 1"
+            );
+        }
+        if let Some(v) = self.uniqueness {
+            anyhow::ensure!(
+                v.is_finite() && (0.0..1.0).contains(&v),
+                "--uniqueness {v}: must be a margin in [0, 1) (0 disables the test)"
+            );
+        }
+        if let Some(v) = self.min_texture {
+            anyhow::ensure!(
+                v.is_finite() && v >= 0.0,
+                "--min-texture {v}: must be a standard deviation ≥ 0"
+            );
+        }
+        if let Some(v) = self.window_shift {
+            anyhow::ensure!(
+                v <= MAX_SHIFT,
+                "--window-shift {v}: must be 0 to {MAX_SHIFT} pixels"
+            );
+        }
+        if let Some(v) = self.prefilter_cap {
+            anyhow::ensure!(
+                v.is_finite() && v >= 0.0,
+                "--prefilter-cap {v}: must be a number ≥ 0 (0 correlates grey levels)"
+            );
+        }
+        Ok(())
+    }
+
     fn options(&self, base: MatchOptions, min_disparity: i32, max_disparity: i32) -> MatchOptions {
         let mut o = base;
         o.min_disparity = min_disparity;
@@ -69,10 +111,10 @@ pub struct DisparityArgs {
     /// Right image of the same pair (same size).
     right: PathBuf,
     /// Largest disparity searched, pixels (the search is [min-disp, max-disp)).
-    #[arg(long)]
+    #[arg(long, allow_negative_numbers = true)]
     max_disp: i32,
     /// Smallest disparity searched, pixels.
-    #[arg(long, default_value_t = 0)]
+    #[arg(long, default_value_t = 0, allow_negative_numbers = true)]
     min_disp: i32,
     #[command(flatten)]
     matching: MatchArgs,
@@ -117,6 +159,14 @@ fn grey(path: &PathBuf) -> anyhow::Result<GreyImage> {
 }
 
 pub fn disparity(args: DisparityArgs) -> anyhow::Result<()> {
+    args.matching.check()?;
+    anyhow::ensure!(
+        args.max_disp > args.min_disp,
+        "--max-disp {}: must be larger than --min-disp {} (the search is [min-disp, max-disp))",
+        args.max_disp,
+        args.min_disp
+    );
+    super::distinct_output(&args.output, &[&args.left, &args.right])?;
     let left = grey(&args.left)?;
     let right = grey(&args.right)?;
     let options = args
@@ -142,6 +192,18 @@ pub fn disparity(args: DisparityArgs) -> anyhow::Result<()> {
 }
 
 pub fn stereo(args: StereoArgs) -> anyhow::Result<()> {
+    args.matching.check()?;
+    anyhow::ensure!(
+        args.max_disp > 0,
+        "--max-disp {}: must be at least 1 pixel",
+        args.max_disp
+    );
+    if let (Some(n), Some(f)) = (args.near, args.far) {
+        anyhow::ensure!(
+            n.is_finite() && f.is_finite() && n > 0.0 && f > n,
+            "--near {n} --far {f}: give depths in metres with 0 < near < far"
+        );
+    }
     let capture = Capture::open(&args.capture)?;
     let frame = capture.load_frame(&args.frame)?;
     let depth_range = match (args.near, args.far) {

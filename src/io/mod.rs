@@ -5,6 +5,7 @@
 
 pub mod bvh;
 pub mod c3d;
+pub mod checkpoint;
 pub mod gltf;
 pub mod joints;
 pub mod motion;

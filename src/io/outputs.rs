@@ -77,8 +77,9 @@ impl Default for OutputOptions {
 
 /// The files of the output folder that [`write_outputs`] owns (relative paths): what
 /// an earlier run left and a new run with `--overwrite` replaces.
-pub const OWNED: [&str; 11] = [
+pub const OWNED: [&str; 12] = [
     "result.json",
+    "checkpoint.json",
     "poses",
     "joints.trc",
     "joints.csv",

@@ -28,11 +28,71 @@ fn scalar(p: &Property) -> Option<f64> {
 }
 
 fn read_elements(path: &Path) -> Result<ply_rs_bw::ply::Ply<DefaultElement>, IoError> {
+    use std::io::BufRead;
     let file = std::fs::File::open(path).map_err(|e| IoError::os(path, e))?;
     let mut reader = std::io::BufReader::new(file);
-    Parser::<DefaultElement>::new()
+    let ply = Parser::<DefaultElement>::new()
         .read_ply(&mut reader)
-        .map_err(|e| IoError::format(path, format!("not a readable PLY file: {e}")))
+        .map_err(|e| IoError::format(path, parse_failure(&e.to_string())))?;
+    // Data beyond the declared elements means the header's counts are wrong: reading
+    // only what it declares would silently drop the rest.
+    let mut extra = 0usize;
+    loop {
+        let buf = reader.fill_buf().map_err(|e| IoError::os(path, e))?;
+        if buf.is_empty() {
+            break;
+        }
+        extra += match ply.header.encoding {
+            ply_rs_bw::ply::Encoding::Ascii => {
+                buf.iter().filter(|b| !b.is_ascii_whitespace()).count()
+            }
+            _ => buf.len(),
+        };
+        let n = buf.len();
+        reader.consume(n);
+    }
+    if extra > 0 {
+        let declared: Vec<String> = ply
+            .header
+            .elements
+            .iter()
+            .map(|(name, e)| format!("{} `{name}`", e.count))
+            .collect();
+        return Err(IoError::format(
+            path,
+            format!(
+                "more data follows the {} element(s) the header declares: the header's element counts are wrong (or the file is two files joined)",
+                declared.join(" and ")
+            ),
+        ));
+    }
+    Ok(ply)
+}
+
+/// A sentence for the PLY parser's error (which quotes its grammar).
+fn parse_failure(message: &str) -> String {
+    let line = message
+        .strip_prefix("Line ")
+        .and_then(|rest| rest.split(':').next())
+        .and_then(|n| n.trim().parse::<usize>().ok());
+    let quoted = message
+        .split("String: '")
+        .nth(1)
+        .and_then(|rest| rest.split('\'').next())
+        .map(str::trim);
+    match (line, quoted) {
+        (Some(line), Some(text)) => format!(
+            "line {line}: `{text}` is not a list of numbers of the types the header declares (PLY has no `nan` or `inf`; write finite numbers)"
+        ),
+        (Some(line), None) => format!(
+            "line {line}: not readable as PLY ({})",
+            message.lines().next().unwrap_or(message)
+        ),
+        _ => format!(
+            "not a readable PLY file: {}",
+            message.lines().next().unwrap_or(message)
+        ),
+    }
 }
 
 fn vertices_of(

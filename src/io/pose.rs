@@ -69,6 +69,11 @@ pub fn parse_pose(text: &str, model: &Model) -> Result<(Pose, Shape), String> {
         ));
     }
     let up = file.up.as_deref().unwrap_or("y");
+    if up != "y" && up != "z" {
+        return Err(format!(
+            "\"up\": \"{up}\": the world's up axis must be \"y\" or \"z\""
+        ));
+    }
     if up != model.up().letter().to_string() {
         return Err(format!(
             "pose written for a {up}-up world, but the model is {}-up (pass --up {up})",

@@ -3,7 +3,8 @@
 //!
 //! ```json
 //! {
-//!   "format": "softcap-result", "version": 2, "softcap": "0.1.0", "complete": true,
+//!   "format": "softcap-result", "version": 3, "softcap": "0.1.0", "complete": true,
+//!   "status": "flagged", "flagged_frames": ["000007"],
 //!   "model": "human", "model_sha256": "9f2c…", "up": "z", "cameras": ["01", "02", "03"],
 //!   "fps": 25.0, "fps_from": "capture.json",
 //!   "run": { "command": ["softcap", "capture", …], "options": { "frames": null, … } },
@@ -25,7 +26,10 @@
 //! Units: metres and degrees; positions in the capture's world frame (OpenCV camera
 //! conventions for the calibration, the world's up axis as `up`). `iou_from` is `masks`
 //! or `points` (a capture without masks: the views' point masks, a ranking aid only).
-//! `trusted` is true exactly when `flags` is empty.
+//! `trusted` is true exactly when `flags` is empty; the file's `status` is `trusted` (the
+//! run finished and every frame is trusted), `flagged` (it finished, and the frames
+//! `flagged_frames` names are not trusted, or the sequence itself is flagged) or
+//! `unfinished`.
 //!
 //! While a run goes on the file is rewritten (atomically) as frames are tracked, with
 //! `"complete": false` and every frame flagged `unfinished` (its pose is tracking's, not
@@ -48,7 +52,7 @@ use crate::pose::{Pose, Shape};
 
 /// The format's name and version in every file.
 pub const FORMAT: &str = "softcap-result";
-pub const VERSION: u32 = 2;
+pub const VERSION: u32 = 3;
 /// The oldest version this softcap still reads (its missing fields take defaults).
 pub const OLDEST_VERSION: u32 = 1;
 
@@ -61,6 +65,13 @@ pub struct ResultFile {
     /// Whether the run finished; `false` in a file written while it goes on.
     #[serde(default = "yes")]
     pub complete: bool,
+    /// `trusted`, `flagged` or `unfinished` (see the module documentation); empty in
+    /// files before version 3.
+    #[serde(default)]
+    pub status: String,
+    /// The frames that are not trusted.
+    #[serde(default)]
+    pub flagged_frames: Vec<String>,
     pub model: String,
     /// SHA-256 (hex) of the model file's text, so a result can be matched to the model
     /// it was fitted with.
@@ -172,6 +183,15 @@ impl ResultFile {
             version: VERSION,
             softcap: env!("CARGO_PKG_VERSION").into(),
             complete: true,
+            status: if reconstruction.flagged().next().is_none()
+                && reconstruction.sequence_flags.is_empty()
+            {
+                "trusted"
+            } else {
+                "flagged"
+            }
+            .into(),
+            flagged_frames: reconstruction.flagged().map(|f| f.name.clone()).collect(),
             model: model.name.clone(),
             model_sha256: model.source_sha256().to_string(),
             up: model.up().letter().to_string(),
@@ -211,6 +231,8 @@ impl ResultFile {
             version: VERSION,
             softcap: env!("CARGO_PKG_VERSION").into(),
             complete: false,
+            status: "unfinished".into(),
+            flagged_frames: frames.iter().map(|(name, _)| name.clone()).collect(),
             model: model.name.clone(),
             model_sha256: model.source_sha256().to_string(),
             up: model.up().letter().to_string(),

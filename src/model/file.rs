@@ -81,12 +81,29 @@ pub enum ModelErrorKind {
     },
     #[error("DOF `{dof}`: lower limit {lower}° is above upper limit {upper}°")]
     InvertedLimits { dof: String, lower: f64, upper: f64 },
-    #[error("joint `{joint}`, primitive {index}: semi-axis {value} m is not positive")]
+    #[error(
+        "joint `{joint}`, primitive {index}: semi-axis {value} m is {}",
+        if *value > 0.0 { format!("outside {MIN_RADIUS} to {MAX_RADIUS} m (write lengths in metres)") } else { "not positive".to_string() }
+    )]
     BadRadius {
         joint: String,
         index: usize,
         value: f64,
     },
+    #[error("the model's `name` is empty; name it (results and pose files refer to it)")]
+    EmptyName,
+    #[error(
+        "the model has no metaballs: give at least one joint `primitives`, or there is no skin to fit"
+    )]
+    NoMetaballs,
+    #[error("the model has {count} {what}; softcap handles at most {max}")]
+    TooLarge {
+        what: &'static str,
+        count: usize,
+        max: usize,
+    },
+    #[error("joint `{joint}`: offset {value} m is beyond {MAX_OFFSET} m (write lengths in metres)")]
+    FarOffset { joint: String, value: f64 },
     #[error("{what} is not a finite number")]
     NotFinite { what: String },
     #[error("preset `{preset}` names unknown parameter `{param}`")]
@@ -199,9 +216,66 @@ impl Model {
     }
 }
 
+/// The smallest and largest metaball semi-axis a model may have, metres: bodies from a
+/// mouse's toe to an elephant's trunk, and nothing written in millimetres by mistake.
+pub const MIN_RADIUS: f64 = 1e-4;
+pub const MAX_RADIUS: f64 = 10.0;
+/// The largest joint offset, metres.
+pub const MAX_OFFSET: f64 = 100.0;
+/// The most joints and metaballs a model may have: every fit's memory and time grow
+/// with them (a 10 000-joint model needs gigabytes for one frame's normal equations).
+pub const MAX_JOINTS: usize = 500;
+pub const MAX_METABALLS: usize = 20_000;
+
 fn build(ctx: &Ctx, file: FileModel) -> Result<Model, ModelError> {
+    if file.name.trim().is_empty() {
+        return ctx.err(None, ModelErrorKind::EmptyName);
+    }
     if file.joints.is_empty() {
         return ctx.err(None, ModelErrorKind::NoJoints);
+    }
+    if file.joints.len() > MAX_JOINTS {
+        return ctx.err(
+            None,
+            ModelErrorKind::TooLarge {
+                what: "joints",
+                count: file.joints.len(),
+                max: MAX_JOINTS,
+            },
+        );
+    }
+    let metaballs: usize = file.joints.iter().map(|j| j.primitives.len()).sum();
+    if metaballs == 0 {
+        return ctx.err(None, ModelErrorKind::NoMetaballs);
+    }
+    if metaballs > MAX_METABALLS {
+        return ctx.err(
+            None,
+            ModelErrorKind::TooLarge {
+                what: "metaballs",
+                count: metaballs,
+                max: MAX_METABALLS,
+            },
+        );
+    }
+    if let Some(j) = file
+        .joints
+        .iter()
+        .find(|j| j.offset.get_ref().iter().any(|v| v.abs() > MAX_OFFSET))
+    {
+        let value = j
+            .offset
+            .get_ref()
+            .iter()
+            .copied()
+            .fold(0.0f64, |m, v| if v.abs() > m.abs() { v } else { m });
+        return ctx.err(
+            Some(j.offset.span()),
+            ModelErrorKind::FarOffset {
+                joint: j.name.get_ref().clone(),
+                value,
+            },
+        );
     }
     // Names and parent links.
     let mut by_name: HashMap<&str, usize> = HashMap::new();
@@ -407,7 +481,11 @@ fn build(ctx: &Ctx, file: FileModel) -> Result<Model, ModelError> {
                 || format!("joint `{name}`, primitive {index}"),
                 &all,
             )?;
-            if let Some(&value) = fp.radii.iter().find(|&&r| r <= 0.0) {
+            if let Some(&value) = fp
+                .radii
+                .iter()
+                .find(|&&r| !(MIN_RADIUS..=MAX_RADIUS).contains(&r))
+            {
                 return ctx.err(
                     Some(p.span()),
                     ModelErrorKind::BadRadius {

@@ -118,7 +118,9 @@ pub enum InitError {
         "{path}: the clicked joints span only {span_m:.2} m; click joints spread over the whole body"
     )]
     Degenerate { path: PathBuf, span_m: f64 },
-    #[error("frame {frame}: no points to initialize from (no stereo match and no masks)")]
+    #[error(
+        "frame {frame}: no 3-D points to initialize from: stereo matched nothing and the masks' visual hull (when the capture has masks) is empty. Check that extri.yml's poses are world-to-camera (Xc = R·X + T) with the right signs, and that the subject is in view of the cameras"
+    )]
     NoEvidence { frame: String },
     #[error(
         "frame {frame}: no start pose fits: the best agreement is {score:.2} (need {needed:.2}; silhouette IoU times the share of points near the skin). The model may not suit this subject, or the capture's calibration or masks are wrong."
@@ -392,7 +394,7 @@ impl Default for InitOptions {
 }
 
 /// One start tried by [`initialize`].
-#[derive(Debug, Clone, serde::Serialize, serde::Deserialize)]
+#[derive(Debug, Clone, PartialEq, serde::Serialize, serde::Deserialize)]
 pub struct Hypothesis {
     /// The start pose: `rest` or a name from the model file's `[poses]`.
     pub start: String,

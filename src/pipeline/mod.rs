@@ -24,6 +24,7 @@ pub mod evaluate;
 pub mod evidence;
 pub mod init;
 pub mod quality;
+pub mod resume;
 mod sequence;
 
 use std::collections::BTreeMap;
@@ -36,6 +37,7 @@ pub use evidence::{
 };
 pub use init::{Candidate, Clicks, InitError, InitOptions, Initialization, read_clicks};
 pub use quality::{Agreement, Flag, Judge, TrustOptions};
+pub use resume::{Checkpoint, FrameState};
 pub use sequence::{CaptureSequence, ObservedSequence, Sequence, Views};
 
 use crate::capture::Capture;
@@ -54,6 +56,8 @@ use crate::primitive::LEVEL;
 pub enum PipelineError {
     #[error(transparent)]
     Capture(#[from] crate::capture::CaptureError),
+    #[error(transparent)]
+    Preflight(#[from] crate::preflight::CaptureProblems),
     #[error(transparent)]
     Stereo(#[from] crate::stereo::StereoError),
     #[error(transparent)]
@@ -134,6 +138,9 @@ pub struct CaptureOptions {
     pub trust: TrustOptions,
     /// Worker threads; `None`: every core. Results do not depend on it.
     pub threads: Option<usize>,
+    /// Continue an interrupted run from its checkpoint (the initialization and the
+    /// frames it tracked are not done again); the result is the uninterrupted run's.
+    pub resume: Option<Checkpoint>,
 }
 
 impl Default for CaptureOptions {
@@ -153,6 +160,7 @@ impl Default for CaptureOptions {
             rounds: 1,
             trust: TrustOptions::default(),
             threads: None,
+            resume: None,
         }
     }
 }
@@ -191,13 +199,17 @@ pub enum Progress<'a> {
         done: usize,
         frame: &'a str,
     },
+    /// The initialization is done: the run's checkpoint so far (the initialized frame
+    /// and the frames tracked to choose between its finalists), for resuming.
+    Checkpoint(&'a Checkpoint),
     /// Frame `index` is tracked: its pose before the global fit (for a partial result
-    /// that survives an interrupted run).
+    /// that survives an interrupted run) and its state (for the checkpoint).
     Tracked {
         index: usize,
         frame: &'a str,
         pose: &'a Pose,
         shape: &'a Shape,
+        state: &'a FrameState,
     },
     /// Something the user should know (a camera pair left out of stereo, a frame
     /// re-initialized).
@@ -268,7 +280,7 @@ impl FrameResult {
 }
 
 /// How the sequence was initialized.
-#[derive(Debug, Clone)]
+#[derive(Debug, Clone, PartialEq)]
 pub struct InitReport {
     /// The frame initialized.
     pub frame: String,
@@ -323,6 +335,14 @@ pub fn reconstruct(
     progress: &mut (dyn FnMut(Progress) + Send),
 ) -> Result<Reconstruction, PipelineError> {
     let run = |progress: &mut (dyn FnMut(Progress) + Send)| {
+        // Everything the files can tell is checked before the first frame's work.
+        let scope = crate::preflight::CheckScope {
+            frames: options.max_frames,
+            masks: capture.has_masks(),
+        };
+        for warning in crate::preflight::check_capture(capture, scope)? {
+            progress(Progress::Note(warning));
+        }
         let sequence = CaptureSequence::new(capture, model, options)?;
         for note in sequence.evidence().skipped_pairs() {
             progress(Progress::Note(format!("stereo: {note}")));
@@ -356,11 +376,53 @@ pub fn reconstruct(
 /// One frame while the sequence is being reconstructed.
 struct Working {
     evidence: FrameEvidence,
+    /// The pose the evidence was gathered around (`None` for the initialized frame).
+    around: Option<Pose>,
     pose: Pose,
     iterations: usize,
     tracking_agreement: Option<Agreement>,
     reinitialized: bool,
     failure: Option<FitFailure>,
+}
+
+impl Working {
+    fn state(&self) -> FrameState {
+        FrameState {
+            pose: resume::pose_params(&self.pose),
+            around: self.around.as_ref().map(resume::pose_params),
+            iterations: self.iterations,
+            agreement: self.tracking_agreement.clone(),
+            reinitialized: self.reinitialized,
+            non_finite_cost: match &self.failure {
+                Some(FitFailure::NonFinite { initial_cost }) => Some(*initial_cost),
+                _ => None,
+            },
+        }
+    }
+
+    /// A frame tracked before an interruption, its evidence gathered again.
+    fn restore(
+        sequence: &dyn Sequence,
+        model: &Model,
+        shape: &Shape,
+        i: usize,
+        state: &FrameState,
+    ) -> Result<Working, PipelineError> {
+        let around = state.around.as_deref().map(resume::pose_of);
+        let predicted = around.as_ref().map(|p| PosedModel::new(model, p, shape));
+        let evidence = sequence.frame(i, predicted.as_ref())?;
+        Ok(Working {
+            evidence,
+            around,
+            pose: resume::pose_of(&state.pose),
+            iterations: state.iterations,
+            tracking_agreement: state.agreement.clone(),
+            reinitialized: state.reinitialized,
+            failure: state
+                .non_finite_cost
+                .map(|initial_cost| FitFailure::NonFinite { initial_cost }),
+        })
+    }
 }
 
 /// The pipeline of the module documentation on any [`Sequence`].
@@ -399,135 +461,61 @@ pub fn reconstruct_sequence(
         ShapePolicy::Fit => None,
     };
 
-    // 1. Initialization.
+    // 1. Initialization (or the checkpoint of an interrupted run).
     progress(Progress::Stage {
         stage: StageKind::Initialization,
         steps: 1,
     });
     let t = Instant::now();
-    let clicks = sequence.clicks(model)?;
-    let first = match &clicks {
-        Some((c, _)) => names.iter().position(|f| *f == c.frame).unwrap_or(0),
-        None => 0,
-    };
-    let mut evidence = sequence
-        .frame(first, None)
-        .map_err(PipelineError::in_frame(&names[first]))?;
-    timings.stereo_s += evidence.stereo_seconds;
-    timings.silhouettes_s += evidence.silhouette_seconds;
-    if let Some((c, _)) = &clicks {
-        evidence.observations.keypoints = Some(
-            c.keypoints
-                .clone()
-                .with_lambda(options.evidence.lambdas.keypoints)?,
-        );
-    }
-    let initialization = {
-        let (views, masks) = sequence.views(first)?;
-        let judge = Judge::new(
-            views,
-            masks,
-            evidence.observations.points.as_ref(),
-            options.trust.inlier_distance,
-        );
-        let frame = init::InitFrame {
-            name: &names[first],
-            observations: &evidence.observations,
-            judge: &judge,
-            seen_from: sequence.seen_from(evidence.source),
-            clicks: clicks.as_ref().map(|(c, _)| c),
-            shape: fixed_shape.as_ref(),
-            extra_starts: Vec::new(),
-        };
-        // Initialization errors name their frame.
-        init::initialize(model, &frame, &options.init)?
-    };
-    // Clicks belong to their frame's initialization only: later fits use what the
-    // images show.
-    evidence.observations.keypoints = None;
-    let init_report = InitReport {
-        frame: names[first].clone(),
-        clicks: clicks.as_ref().map(|(_, p)| p.clone()),
-        hypotheses: initialization.hypotheses.clone(),
-        score: initialization.best.score,
-    };
-    let order: Vec<(usize, usize)> = (first + 1..n)
-        .map(|i| (i, i - 1))
-        .chain((0..first).rev().map(|i| (i, i + 1)))
-        .collect();
-    // Contenders: finalists facing other ways that agree about as well with the first
-    // frame; each is tracked over a few frames and the best over them kept.
-    let contenders = if clicks.is_some() {
-        vec![initialization.best.clone()]
-    } else {
-        contenders(model, &initialization, &options.init)
-    };
-    let probe = if contenders.len() > 1 {
-        options.init.probe_frames.min(order.len())
-    } else {
-        0
-    };
-    let mut chosen: Option<(f64, Vec<Option<Working>>, Shape)> = None;
-    for candidate in contenders {
-        let mut trial: Vec<Option<Working>> = (0..n).map(|_| None).collect();
-        let mut start = Working {
-            evidence: evidence.clone(),
-            pose: candidate.pose.clone(),
-            iterations: candidate.iterations,
-            tracking_agreement: Some(candidate.agreement.clone()),
-            reinitialized: false,
-            failure: None,
-        };
-        // Silhouettes that follow the model (image contours) need a model to follow:
-        // the initialized frame gets them now, and a second fit.
-        let posed = PosedModel::new(model, &start.pose, &candidate.shape);
-        let refined = sequence.refined_silhouettes(
-            first,
-            &posed,
-            start.evidence.observations.point_positions(),
-        )?;
-        if let Some(rays) = refined {
-            start.evidence.observations.silhouettes = rays;
-            let (pose, fit) = fit_pose(
-                model,
-                &start.evidence.observations.sets(),
-                &start.pose,
-                &candidate.shape,
-                free_pose.as_deref(),
-                &options.track.fit,
-            );
-            start.pose = pose;
-            start.iterations += fit.iterations();
-        }
-        trial[first] = Some(start);
-        let track = Tracking {
+    let started = match &options.resume {
+        Some(checkpoint) => restore(sequence, model, checkpoint, &names, &mut timings)?,
+        None => initialize(
             sequence,
             model,
-            shape: &candidate.shape,
             options,
-            free_pose: free_pose.as_deref(),
-            reinitialize: false,
-        };
-        track.frames(&order[..probe], &mut trial, &mut timings, &mut |_, _| {})?;
-        let scores: Vec<f64> = trial
+            fixed_shape.as_ref(),
+            free_pose.as_deref(),
+            &mut timings,
+        )?,
+    };
+    let Started {
+        first,
+        mut work,
+        shape,
+        init_report,
+        refined_around,
+        seconds: stereo_seconds,
+    } = started;
+    timings.initialization_s += t.elapsed().as_secs_f64() - stereo_seconds;
+    let checkpoint = Checkpoint {
+        format: resume::FORMAT.into(),
+        version: resume::VERSION,
+        model: model.name.clone(),
+        model_sha256: model.source_sha256().to_string(),
+        frames: names.clone(),
+        first,
+        shape: shape.coefficients.clone(),
+        initialization: resume::InitState {
+            frame: init_report.frame.clone(),
+            clicks: init_report.clicks.clone(),
+            hypotheses: init_report.hypotheses.clone(),
+            score: init_report.score,
+            refined_around: refined_around.as_ref().map(resume::pose_params),
+        },
+        tracked: work
             .iter()
-            .flatten()
-            .filter_map(|w| w.tracking_agreement.as_ref().map(Agreement::score))
-            .collect();
-        let mean = scores.iter().sum::<f64>() / scores.len().max(1) as f64;
-        if chosen.as_ref().is_none_or(|c| mean > c.0) {
-            chosen = Some((mean, trial, candidate.shape.clone()));
-        }
-    }
-    let (_, mut work, shape) = chosen.expect("initialization has a best candidate");
-    timings.initialization_s += t.elapsed().as_secs_f64() - evidence.stereo_seconds;
-    for (index, w) in work.iter().enumerate() {
-        if let Some(w) = w {
+            .map(|w| w.as_ref().map(Working::state))
+            .collect(),
+    };
+    progress(Progress::Checkpoint(&checkpoint));
+    for (index, state) in checkpoint.tracked.iter().enumerate() {
+        if let (Some(w), Some(state)) = (&work[index], state) {
             progress(Progress::Tracked {
                 index,
                 frame: &names[index],
                 pose: &w.pose,
                 shape: &shape,
+                state,
             });
         }
     }
@@ -537,7 +525,14 @@ pub fn reconstruct_sequence(
         frame: &names[first],
     });
 
-    // 2. Tracking, forwards then backwards from the initialized frame.
+    // 2. Tracking, forwards then backwards from the initialized frame, of the frames
+    // not tracked yet.
+    let order: Vec<(usize, usize)> = (first + 1..n)
+        .map(|i| (i, i - 1))
+        .chain((0..first).rev().map(|i| (i, i + 1)))
+        .filter(|&(i, _)| work[i].is_none())
+        .collect();
+    let mut done = n - 1 - order.len();
     progress(Progress::Stage {
         stage: StageKind::Tracking,
         steps: n - 1,
@@ -550,8 +545,7 @@ pub fn reconstruct_sequence(
         free_pose: free_pose.as_deref(),
         reinitialize: true,
     };
-    let mut done = probe;
-    track.frames(&order[probe..], &mut work, &mut timings, &mut |i, frame| {
+    track.frames(&order, &mut work, &mut timings, &mut |i, frame| {
         if frame.reinitialized {
             progress(Progress::Note(format!(
                 "frame {}: tracking lost the body; re-initialized",
@@ -559,11 +553,13 @@ pub fn reconstruct_sequence(
             )));
         }
         done += 1;
+        let state = frame.state();
         progress(Progress::Tracked {
             index: i,
             frame: &names[i],
             pose: &frame.pose,
             shape: &shape,
+            state: &state,
         });
         progress(Progress::Step {
             stage: StageKind::Tracking,
@@ -718,6 +714,219 @@ pub fn reconstruct_sequence(
     })
 }
 
+/// A run after its initialization: the initialized frame `first` and the frames tracked
+/// so far, the shape tracking uses, and the seconds of stereo inside the stage.
+struct Started {
+    first: usize,
+    work: Vec<Option<Working>>,
+    shape: Shape,
+    init_report: InitReport,
+    /// The pose the initialized frame's silhouettes were refined around, if they were.
+    refined_around: Option<Pose>,
+    seconds: f64,
+}
+
+/// Initialization: the first frame's pose and the shape, from clicks or automatically;
+/// with several finalists facing different ways, each is tracked over a few frames and
+/// the best kept (those frames come back tracked).
+fn initialize(
+    sequence: &dyn Sequence,
+    model: &Model,
+    options: &CaptureOptions,
+    fixed_shape: Option<&Shape>,
+    free_pose: Option<&[usize]>,
+    timings: &mut Timings,
+) -> Result<Started, PipelineError> {
+    let names = sequence.frame_names();
+    let n = names.len();
+    let clicks = sequence.clicks(model)?;
+    let first = match &clicks {
+        Some((c, _)) => names.iter().position(|f| *f == c.frame).unwrap_or(0),
+        None => 0,
+    };
+    let mut evidence = sequence
+        .frame(first, None)
+        .map_err(PipelineError::in_frame(&names[first]))?;
+    timings.stereo_s += evidence.stereo_seconds;
+    timings.silhouettes_s += evidence.silhouette_seconds;
+    if let Some((c, _)) = &clicks {
+        evidence.observations.keypoints = Some(
+            c.keypoints
+                .clone()
+                .with_lambda(options.evidence.lambdas.keypoints)?,
+        );
+    }
+    let initialization = {
+        let (views, masks) = sequence.views(first)?;
+        let judge = Judge::new(
+            views,
+            masks,
+            evidence.observations.points.as_ref(),
+            options.trust.inlier_distance,
+        );
+        let frame = init::InitFrame {
+            name: &names[first],
+            observations: &evidence.observations,
+            judge: &judge,
+            seen_from: sequence.seen_from(evidence.source),
+            clicks: clicks.as_ref().map(|(c, _)| c),
+            shape: fixed_shape,
+            extra_starts: Vec::new(),
+        };
+        // Initialization errors name their frame.
+        init::initialize(model, &frame, &options.init)?
+    };
+    // Clicks belong to their frame's initialization only: later fits use what the
+    // images show.
+    evidence.observations.keypoints = None;
+    let init_report = InitReport {
+        frame: names[first].clone(),
+        clicks: clicks.as_ref().map(|(_, p)| p.clone()),
+        hypotheses: initialization.hypotheses.clone(),
+        score: initialization.best.score,
+    };
+    let order: Vec<(usize, usize)> = (first + 1..n)
+        .map(|i| (i, i - 1))
+        .chain((0..first).rev().map(|i| (i, i + 1)))
+        .collect();
+    // Contenders: finalists facing other ways that agree about as well with the first
+    // frame; each is tracked over a few frames and the best over them kept.
+    let contenders = if clicks.is_some() {
+        vec![initialization.best.clone()]
+    } else {
+        contenders(model, &initialization, &options.init)
+    };
+    let probe = if contenders.len() > 1 {
+        options.init.probe_frames.min(order.len())
+    } else {
+        0
+    };
+    // The best contender: its mean score over the probe, its frames, shape and the pose
+    // its first frame's silhouettes were refined around.
+    type Trial = (f64, Vec<Option<Working>>, Shape, Option<Pose>);
+    let mut chosen: Option<Trial> = None;
+    for candidate in contenders {
+        let mut trial: Vec<Option<Working>> = (0..n).map(|_| None).collect();
+        let mut start = Working {
+            evidence: evidence.clone(),
+            around: None,
+            pose: candidate.pose.clone(),
+            iterations: candidate.iterations,
+            tracking_agreement: Some(candidate.agreement.clone()),
+            reinitialized: false,
+            failure: None,
+        };
+        // Silhouettes that follow the model (image contours) need a model to follow:
+        // the initialized frame gets them now, and a second fit.
+        let posed = PosedModel::new(model, &start.pose, &candidate.shape);
+        let refined = sequence.refined_silhouettes(
+            first,
+            &posed,
+            start.evidence.observations.point_positions(),
+        )?;
+        let refined_around = refined.is_some().then(|| candidate.pose.clone());
+        if let Some(rays) = refined {
+            start.evidence.observations.silhouettes = rays;
+            let (pose, fit) = fit_pose(
+                model,
+                &start.evidence.observations.sets(),
+                &start.pose,
+                &candidate.shape,
+                free_pose,
+                &options.track.fit,
+            );
+            start.pose = pose;
+            start.iterations += fit.iterations();
+        }
+        trial[first] = Some(start);
+        let track = Tracking {
+            sequence,
+            model,
+            shape: &candidate.shape,
+            options,
+            free_pose,
+            reinitialize: false,
+        };
+        track.frames(&order[..probe], &mut trial, timings, &mut |_, _| {})?;
+        let scores: Vec<f64> = trial
+            .iter()
+            .flatten()
+            .filter_map(|w| w.tracking_agreement.as_ref().map(Agreement::score))
+            .collect();
+        let mean = scores.iter().sum::<f64>() / scores.len().max(1) as f64;
+        if chosen.as_ref().is_none_or(|c| mean > c.0) {
+            chosen = Some((mean, trial, candidate.shape.clone(), refined_around));
+        }
+    }
+    let (_, work, shape, refined_around) = chosen.expect("initialization has a best candidate");
+    Ok(Started {
+        first,
+        work,
+        shape,
+        init_report,
+        refined_around,
+        seconds: evidence.stereo_seconds,
+    })
+}
+
+/// The state of an interrupted run from its checkpoint: the tracked frames' evidence
+/// is gathered again around the poses it was gathered around then.
+fn restore(
+    sequence: &dyn Sequence,
+    model: &Model,
+    checkpoint: &Checkpoint,
+    names: &[String],
+    timings: &mut Timings,
+) -> Result<Started, PipelineError> {
+    if let Some(why) = checkpoint.mismatch(model, names) {
+        return Err(PipelineError::BadOption {
+            option: "resume",
+            message: format!("the checkpoint cannot continue this run: {why}"),
+        });
+    }
+    let shape = checkpoint.shape();
+    let first = checkpoint.first;
+    let refined_around = checkpoint
+        .initialization
+        .refined_around
+        .as_deref()
+        .map(resume::pose_of);
+    let mut seconds = 0.0;
+    let mut work = Vec::with_capacity(names.len());
+    for (i, state) in checkpoint.tracked.iter().enumerate() {
+        let Some(state) = state else {
+            work.push(None);
+            continue;
+        };
+        let mut w = Working::restore(sequence, model, &shape, i, state)
+            .map_err(PipelineError::in_frame(&names[i]))?;
+        timings.stereo_s += w.evidence.stereo_seconds;
+        timings.silhouettes_s += w.evidence.silhouette_seconds;
+        seconds += w.evidence.stereo_seconds;
+        if i == first
+            && let Some(around) = &refined_around
+        {
+            let posed = PosedModel::new(model, around, &shape);
+            if let Some(rays) = sequence.refined_silhouettes(
+                i,
+                &posed,
+                w.evidence.observations.point_positions(),
+            )? {
+                w.evidence.observations.silhouettes = rays;
+            }
+        }
+        work.push(Some(w));
+    }
+    Ok(Started {
+        first,
+        work,
+        shape,
+        init_report: checkpoint.init_report(),
+        refined_around,
+        seconds,
+    })
+}
+
 /// The finalists worth tracking a few frames to choose between: the best, and those
 /// within the contender margin of its score that face another way (45° or more from
 /// every one already taken), at most three.
@@ -834,6 +1043,7 @@ impl Tracking<'_> {
             timings.tracking_s += t.elapsed().as_secs_f64();
             return Ok(Working {
                 evidence,
+                around: Some(prediction.clone()),
                 pose: prediction.clone(),
                 iterations: 0,
                 tracking_agreement: None,
@@ -887,6 +1097,7 @@ impl Tracking<'_> {
         timings.tracking_s += t.elapsed().as_secs_f64();
         Ok(Working {
             evidence,
+            around: Some(prediction.clone()),
             pose,
             iterations,
             tracking_agreement: Some(agreement),

@@ -53,7 +53,11 @@ const BANDS_PER_THREAD: usize = 4;
 /// NCC value meaning "not evaluated".
 const NO_SCORE: f32 = -2.0;
 /// Largest window radius for which all window sums stay exact in `f32`.
-const MAX_RADIUS: usize = 7;
+/// The largest correlation-window half-size, pixels.
+pub const MAX_RADIUS: usize = 7;
+
+/// The largest shiftable-window radius, pixels.
+pub const MAX_SHIFT: usize = 16;
 
 /// Tunables of [`match_rectified`].
 #[derive(Debug, Clone, PartialEq)]
@@ -100,6 +104,63 @@ pub struct MatchOptions {
 }
 
 impl MatchOptions {
+    /// Checks every field's range; the error names the field (`min_ncc`, …).
+    pub fn validate(&self) -> Result<(), StereoError> {
+        let bad =
+            |option: &'static str, message: String| Err(StereoError::BadOption { option, message });
+        if self.window_radius == 0 || self.window_radius > MAX_RADIUS {
+            return bad(
+                "window_radius",
+                format!("{} is outside 1..={MAX_RADIUS}", self.window_radius),
+            );
+        }
+        if self.max_disparity < self.min_disparity {
+            return bad(
+                "max_disparity",
+                format!(
+                    "{} is below min_disparity {}",
+                    self.max_disparity, self.min_disparity
+                ),
+            );
+        }
+        if !(-1.0..=1.0).contains(&self.min_ncc) {
+            return bad("min_ncc", format!("{} is outside −1…1", self.min_ncc));
+        }
+        if !(self.min_texture.is_finite() && self.min_texture >= 0.0) {
+            return bad(
+                "min_texture",
+                format!("{} is not a number ≥ 0", self.min_texture),
+            );
+        }
+        if !(self.uniqueness.is_finite() && (0.0..1.0).contains(&self.uniqueness)) {
+            return bad(
+                "uniqueness",
+                format!("{} is outside [0, 1)", self.uniqueness),
+            );
+        }
+        if self.window_shift > MAX_SHIFT {
+            return bad(
+                "window_shift",
+                format!("{} is above {MAX_SHIFT}", self.window_shift),
+            );
+        }
+        if !(self.prefilter_cap.is_finite() && self.prefilter_cap >= 0.0) {
+            return bad(
+                "prefilter_cap",
+                format!("{} is not a number ≥ 0", self.prefilter_cap),
+            );
+        }
+        if self.lr_tolerance.is_nan()
+            || !(self.speckle_range.is_finite() && self.speckle_range >= 0.0)
+        {
+            return bad(
+                "lr_tolerance",
+                "the left-right tolerance and the speckle range must be numbers".into(),
+            );
+        }
+        Ok(())
+    }
+
     /// For captures of a densely textured surface (a body with a painted or printed
     /// pattern, as in the paper): grey-level NCC on 7×7 centred windows, which keeps the
     /// best sub-pixel precision (depth precision is what a 1 cm surface target needs),
@@ -231,15 +292,7 @@ pub fn match_rectified(
             got: (b.width, b.height),
         });
     }
-    if options.max_disparity < options.min_disparity {
-        return Err(StereoError::BadOption {
-            option: "max_disparity",
-            message: format!(
-                "{} is below min_disparity {}",
-                options.max_disparity, options.min_disparity
-            ),
-        });
-    }
+    options.validate()?;
     let range = i64::from(options.max_disparity) - i64::from(options.min_disparity) + 1;
     if range > w as i64 {
         return Err(StereoError::BadOption {
@@ -248,12 +301,6 @@ pub fn match_rectified(
                 "a range of {range} disparities ({}..={}) exceeds the image width {w}",
                 options.min_disparity, options.max_disparity
             ),
-        });
-    }
-    if options.window_radius == 0 || options.window_radius > MAX_RADIUS {
-        return Err(StereoError::BadOption {
-            option: "window_radius",
-            message: format!("{} is outside 1..={MAX_RADIUS}", options.window_radius),
         });
     }
     let r = options.window_radius;

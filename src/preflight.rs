@@ -1,0 +1,260 @@
+//! Checks before computing: everything about a capture that can be known without
+//! fitting — every image readable and complete, one size per camera, masks beside
+//! their images, calibrations that fit the images and cameras that face a common
+//! space — found in one pass over the files' headers and tails and reported together,
+//! one line per problem, so that a run never stops minutes in on something visible at
+//! the start.
+//!
+//! Nothing here decodes pixels: a header gives an image's size, and the last bytes of
+//! a file tell a complete JPEG (the end-of-image marker `FF D9`) or PNG (the `IEND`
+//! chunk) from one cut short in a copy; a truncated JPEG would otherwise decode
+//! "successfully" as grey below the cut.
+
+use std::io::{Read, Seek, SeekFrom};
+use std::path::{Path, PathBuf};
+
+use crate::camera::closest_point_to_rays;
+use crate::capture::Capture;
+
+/// The largest image softcap accepts, in pixels per view (a 100-megapixel view takes
+/// 300 MB decoded; a header stating more is refused before anything is allocated).
+pub const MAX_PIXELS: u64 = 100_000_000;
+
+/// At most this many problems of one kind are listed per camera; the rest are counted.
+const LISTED_PER_CAMERA: usize = 3;
+
+/// What the check found wrong, one sentence per problem, each naming its file.
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+#[error("{}: {} found before any work:\n  {}", path.display(), count(problems.len()), problems.join("\n  "))]
+pub struct CaptureProblems {
+    /// The capture folder.
+    pub path: PathBuf,
+    pub problems: Vec<String>,
+}
+
+fn count(n: usize) -> String {
+    if n == 1 {
+        "1 problem".into()
+    } else {
+        format!("{n} problems")
+    }
+}
+
+/// What to check: the frames that will be used and whether their masks are.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct CheckScope {
+    /// The first this many frames (all when `None`).
+    pub frames: Option<usize>,
+    /// Whether the masks will be read (each frame then needs one per camera, of its
+    /// image's size).
+    pub masks: bool,
+}
+
+/// Checks the frames of `capture` that `scope` names; `Ok` holds warnings (things that
+/// work but may surprise), `Err` every problem found.
+pub fn check_capture(capture: &Capture, scope: CheckScope) -> Result<Vec<String>, CaptureProblems> {
+    let mut problems = Vec::new();
+    let mut warnings = Vec::new();
+    let root = capture.root();
+    let calib = capture.calibration();
+    if calib.len() < 2 {
+        problems.push(format!(
+            "{}: {} camera{} ({}); softcap needs at least two calibrated views",
+            root.join("intri.yml").display(),
+            calib.len(),
+            if calib.len() == 1 { "" } else { "s" },
+            calib.names().join(", ")
+        ));
+    }
+    let all = capture.frames().len();
+    let frames = scope.frames.map_or(all, |n| n.min(all));
+    for (cam, named) in calib.iter().enumerate() {
+        let mut size_problems = Vec::new();
+        let mut reference: Option<((u32, u32), PathBuf)> = None;
+        for index in 0..frames {
+            let path = capture.image_path(cam, index);
+            let size = match image_header(&path) {
+                Ok(size) => size,
+                Err(why) => {
+                    size_problems.push(format!("{}: {why}", path.display()));
+                    continue;
+                }
+            };
+            if let Err(why) = complete(&path) {
+                size_problems.push(format!("{}: {why}", path.display()));
+            }
+            match &reference {
+                None => reference = Some((size, path.clone())),
+                Some((expected, first)) if *expected != size => size_problems.push(format!(
+                    "{}: {}, but camera `{}`'s other images are {} (as {})",
+                    path.display(),
+                    pixels(size),
+                    named.name,
+                    pixels(*expected),
+                    first.display()
+                )),
+                Some(_) => {}
+            }
+            if scope.masks {
+                let mask = capture.mask_path(cam, index);
+                if !mask.is_file() {
+                    size_problems.push(format!(
+                        "{}: no such mask (the capture has masks/; every camera needs one per frame, or pass --ignore-masks)",
+                        mask.display()
+                    ));
+                    continue;
+                }
+                match image_header(&mask) {
+                    Ok(m) if m != size => size_problems.push(format!(
+                        "{}: {}, but its image {} is {}",
+                        mask.display(),
+                        pixels(m),
+                        path.display(),
+                        pixels(size)
+                    )),
+                    Ok(_) => {
+                        if let Err(why) = complete(&mask) {
+                            size_problems.push(format!("{}: {why}", mask.display()));
+                        }
+                    }
+                    Err(why) => size_problems.push(format!("{}: {why}", mask.display())),
+                }
+            }
+        }
+        let more = size_problems.len().saturating_sub(LISTED_PER_CAMERA);
+        problems.extend(size_problems.into_iter().take(LISTED_PER_CAMERA));
+        if more > 0 {
+            problems.push(format!(
+                "{}: … and {more} more such problems for camera `{}`",
+                root.join("images").join(&named.name).display(),
+                named.name
+            ));
+        }
+        if let Some(((w, h), _)) = reference {
+            let k = named.camera.k();
+            let (cx, cy) = (k[(0, 2)], k[(1, 2)]);
+            if !(0.0..=w as f64).contains(&cx) || !(0.0..=h as f64).contains(&cy) {
+                problems.push(format!(
+                    "{}: K_{}'s principal point ({cx}, {cy}) lies outside the camera's {} images: the calibration is for another image size{}",
+                    root.join("intri.yml").display(),
+                    named.name,
+                    pixels((w, h)),
+                    if (0.0..=h as f64).contains(&cx) && (0.0..=w as f64).contains(&cy) {
+                        " (width and height look swapped: portrait images for a landscape calibration, or the reverse)"
+                    } else {
+                        ""
+                    }
+                ));
+            } else if (cx - w as f64 / 2.0).abs() > 0.25 * w as f64
+                || (cy - h as f64 / 2.0).abs() > 0.25 * h as f64
+            {
+                warnings.push(format!(
+                    "{}: K_{}'s principal point ({cx}, {cy}) is far from the centre of the camera's {} images; check that the calibration is for this image size",
+                    root.join("intri.yml").display(),
+                    named.name,
+                    pixels((w, h))
+                ));
+            }
+        }
+    }
+    if let Some(problem) = facing(capture) {
+        problems.push(problem);
+    }
+    if problems.is_empty() {
+        Ok(warnings)
+    } else {
+        Err(CaptureProblems {
+            path: root.to_path_buf(),
+            problems,
+        })
+    }
+}
+
+fn pixels((w, h): (u32, u32)) -> String {
+    format!("{w}×{h} pixels")
+}
+
+/// An image's size from its header, refusing sizes beyond [`MAX_PIXELS`].
+fn image_header(path: &Path) -> Result<(u32, u32), String> {
+    let (w, h) = image::ImageReader::open(path)
+        .map_err(|e| format!("cannot open the image: {e}"))?
+        .with_guessed_format()
+        .map_err(|e| format!("cannot read the image: {e}"))?
+        .into_dimensions()
+        .map_err(|e| format!("not a readable image: {e}"))?;
+    if w as u64 * h as u64 > MAX_PIXELS {
+        return Err(format!(
+            "{}: larger than the {} megapixels softcap handles per view",
+            pixels((w, h)),
+            MAX_PIXELS / 1_000_000
+        ));
+    }
+    if w == 0 || h == 0 {
+        return Err(format!("{}: an empty image", pixels((w, h))));
+    }
+    Ok((w, h))
+}
+
+/// Whether a JPEG or PNG file ends as a complete one does (trailing padding allowed).
+fn complete(path: &Path) -> Result<(), String> {
+    const TAIL: u64 = 256;
+    let mut file = std::fs::File::open(path).map_err(|e| format!("cannot open the image: {e}"))?;
+    let mut head = [0u8; 8];
+    let read = file
+        .read(&mut head)
+        .map_err(|e| format!("cannot read the image: {e}"))?;
+    let len = file
+        .seek(SeekFrom::End(0))
+        .map_err(|e| format!("cannot read the image: {e}"))?;
+    file.seek(SeekFrom::Start(len.saturating_sub(TAIL)))
+        .map_err(|e| format!("cannot read the image: {e}"))?;
+    let mut tail = Vec::with_capacity(TAIL as usize);
+    file.read_to_end(&mut tail)
+        .map_err(|e| format!("cannot read the image: {e}"))?;
+    let head = &head[..read];
+    let ends_with = |marker: &[u8]| tail.windows(marker.len()).any(|w| w == marker);
+    if head.starts_with(&[0xFF, 0xD8]) && !ends_with(&[0xFF, 0xD9]) {
+        return Err(format!(
+            "the JPEG is cut short ({len} bytes, no end-of-image marker): it was copied or written incompletely"
+        ));
+    }
+    if head.starts_with(b"\x89PNG") && !ends_with(b"IEND") {
+        return Err(format!(
+            "the PNG is cut short ({len} bytes, no IEND chunk): it was copied or written incompletely"
+        ));
+    }
+    Ok(())
+}
+
+/// A problem when the cameras' optical axes meet behind some of them: a capture's
+/// cameras look at a common space, so a meeting point behind a camera means a
+/// calibration whose translations or rotations are the wrong way round (a flipped sign,
+/// or camera-to-world saved as world-to-camera). Parallel axes meet nowhere and pass.
+fn facing(capture: &Capture) -> Option<String> {
+    let calib = capture.calibration();
+    let axes: Vec<_> = calib
+        .cameras()
+        .map(|c| {
+            let k = c.k();
+            c.ray(&nalgebra::Point2::new(k[(0, 2)], k[(1, 2)]))
+        })
+        .collect();
+    let meet = closest_point_to_rays(&axes)?;
+    let behind: Vec<String> = calib
+        .iter()
+        .filter(|c| c.camera.camera_from_world(&meet).z <= 0.0)
+        .map(|c| format!("`{}`", c.name))
+        .collect();
+    if behind.is_empty() {
+        return None;
+    }
+    Some(format!(
+        "{}: the cameras' optical axes meet at ({:.2}, {:.2}, {:.2}) m, behind camera{} {} — cameras of a capture face a common space; the translations' signs may be flipped, or the file may hold camera-to-world poses where world-to-camera ones belong (Xc = R·X + T)",
+        capture.root().join("extri.yml").display(),
+        meet.x,
+        meet.y,
+        meet.z,
+        if behind.len() == 1 { "" } else { "s" },
+        behind.join(", ")
+    ))
+}
