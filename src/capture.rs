@@ -41,6 +41,11 @@ pub enum CaptureError {
     Calib(#[from] CalibError),
     #[error(transparent)]
     Io(#[from] IoError),
+    /// `intri.yml` or `extri.yml` is missing.
+    #[error(
+        "{path}: no such file; a capture folder holds intri.yml and extri.yml (OpenCV YAML, the EasyMocap layout) and images/<camera>/"
+    )]
+    MissingCalibration { path: PathBuf },
     /// `images/<cam>/` does not exist for a calibrated camera.
     #[error("{path}: no image folder for camera `{camera}`")]
     MissingCamera { path: PathBuf, camera: String },
@@ -163,6 +168,12 @@ fn read_info(path: &Path) -> Result<CaptureInfo, CaptureError> {
 impl Capture {
     /// Opens `<root>`: reads the calibration and lists the frames of every camera.
     pub fn open(root: &Path) -> Result<Self, CaptureError> {
+        for file in ["intri.yml", "extri.yml"] {
+            let path = root.join(file);
+            if !path.is_file() {
+                return Err(CaptureError::MissingCalibration { path });
+            }
+        }
         let calibration = read_calibration(&root.join("intri.yml"), &root.join("extri.yml"))?;
         let mut frames: Option<Vec<String>> = None;
         let mut files = Vec::new();

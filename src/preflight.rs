@@ -63,7 +63,12 @@ pub fn check_capture(capture: &Capture, scope: CheckScope) -> Result<Vec<String>
             root.join("intri.yml").display(),
             calib.len(),
             if calib.len() == 1 { "" } else { "s" },
-            calib.names().join(", ")
+            calib
+                .names()
+                .iter()
+                .map(|n| format!("`{n}`"))
+                .collect::<Vec<_>>()
+                .join(", ")
         ));
     }
     let all = capture.frames().len();
@@ -135,7 +140,7 @@ pub fn check_capture(capture: &Capture, scope: CheckScope) -> Result<Vec<String>
             let (cx, cy) = (k[(0, 2)], k[(1, 2)]);
             if !(0.0..=w as f64).contains(&cx) || !(0.0..=h as f64).contains(&cy) {
                 problems.push(format!(
-                    "{}: K_{}'s principal point ({cx}, {cy}) lies outside the camera's {} images: the calibration is for another image size{}",
+                    "{}: K_{}'s principal point ({cx}, {cy}) lies outside the camera's images of {}: the calibration is for another image size{}",
                     root.join("intri.yml").display(),
                     named.name,
                     pixels((w, h)),
@@ -149,7 +154,7 @@ pub fn check_capture(capture: &Capture, scope: CheckScope) -> Result<Vec<String>
                 || (cy - h as f64 / 2.0).abs() > 0.25 * h as f64
             {
                 warnings.push(format!(
-                    "{}: K_{}'s principal point ({cx}, {cy}) is far from the centre of the camera's {} images; check that the calibration is for this image size",
+                    "{}: K_{}'s principal point ({cx}, {cy}) is far from the centre of the camera's images of {}; check that the calibration is for this image size",
                     root.join("intri.yml").display(),
                     named.name,
                     pixels((w, h))

@@ -394,13 +394,6 @@ impl Partial {
         let Some(checkpoint) = &self.checkpoint else {
             return Ok(());
         };
-        checkpoint_io::write_checkpoint(
-            &self.dir.join(checkpoint_io::FILE_NAME),
-            &CheckpointFile {
-                run: self.info.run.clone(),
-                checkpoint: checkpoint.clone(),
-            },
-        )?;
         let done: Vec<(String, Pose)> = self.tracked.iter().flatten().cloned().collect();
         let file = ResultFile::unfinished(
             &self.model,
@@ -410,6 +403,14 @@ impl Partial {
             &self.info,
         );
         write_result(&self.dir.join("result.json"), &file)?;
+        // Last: a checkpoint on disk always has its partial result beside it.
+        checkpoint_io::write_checkpoint(
+            &self.dir.join(checkpoint_io::FILE_NAME),
+            &CheckpointFile {
+                run: self.info.run.clone(),
+                checkpoint: checkpoint.clone(),
+            },
+        )?;
         Ok(())
     }
 }

@@ -10,7 +10,6 @@ pub mod vision;
 
 use std::path::Path;
 
-use anyhow::Context;
 use softcap::model::Model;
 
 /// A model given on the command line: a file path, or `human` / `quadruped` for the
@@ -23,7 +22,13 @@ pub fn load_model(arg: &Path) -> anyhow::Result<Model> {
             _ => {}
         }
     }
-    Model::from_toml_file(arg).with_context(|| format!("loading model {}", arg.display()))
+    anyhow::ensure!(
+        arg.exists(),
+        "{}: no such model file (give a model file, or `human` or `quadruped` for the built-in ones)",
+        arg.display()
+    );
+    // The model's errors name the file and the line.
+    Ok(Model::from_toml_file(arg)?)
 }
 
 /// A run that wrote its result, some of whose frames are not trusted: exit status 3.

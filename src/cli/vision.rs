@@ -154,7 +154,8 @@ pub struct StereoArgs {
 }
 
 fn grey(path: &PathBuf) -> anyhow::Result<GreyImage> {
-    let img = image::open(path).with_context(|| format!("{}: unreadable image", path.display()))?;
+    let img = image::open(path)
+        .map_err(|e| anyhow::anyhow!("{}: cannot read the image: {e}", path.display()))?;
     Ok(GreyImage::from_rgb(&img.to_rgb8()))
 }
 
@@ -169,6 +170,16 @@ pub fn disparity(args: DisparityArgs) -> anyhow::Result<()> {
     super::distinct_output(&args.output, &[&args.left, &args.right])?;
     let left = grey(&args.left)?;
     let right = grey(&args.right)?;
+    anyhow::ensure!(
+        (left.width, left.height) == (right.width, right.height),
+        "{} is {}×{} pixels but {} is {}×{}: the images of a rectified pair have one size",
+        args.left.display(),
+        left.width,
+        left.height,
+        args.right.display(),
+        right.width,
+        right.height
+    );
     let options = args
         .matching
         .options(MatchOptions::default(), args.min_disp, args.max_disp - 1);

@@ -22,12 +22,12 @@ use std::path::{Path, PathBuf};
 /// A failure reading or writing a file; always names the file.
 #[derive(Debug, thiserror::Error)]
 pub enum IoError {
-    /// The operating system refused an operation on the file.
-    #[error("{path}: {source}")]
+    /// The operating system refused an operation on the file (the message states the
+    /// system's reason, so it is not repeated as a source).
+    #[error("{path}: {error}")]
     Os {
         path: PathBuf,
-        #[source]
-        source: std::io::Error,
+        error: std::io::Error,
     },
     /// The file was read but its content is not what the format requires.
     #[error("{path}: {message}")]
@@ -38,7 +38,7 @@ impl IoError {
     pub(crate) fn os(path: &Path, source: std::io::Error) -> Self {
         IoError::Os {
             path: path.to_path_buf(),
-            source,
+            error: source,
         }
     }
     pub(crate) fn format(path: &Path, message: impl Into<String>) -> Self {

@@ -449,6 +449,59 @@ mod tests {
         assert!(report.final_cost < 1e-12);
     }
 
+    /// Rosenbrock whose cost is NaN (a model evaluated where it is undefined) beyond
+    /// x = 0.5, with the minimum (1, 1) inside that region.
+    struct Undefined;
+
+    impl Problem for Undefined {
+        type Matrix = DMatrix<f64>;
+        fn normal_equations(&mut self, p: &[f64], free: &[usize]) -> NormalEquations {
+            let mut ne = Rosenbrock.normal_equations(p, free);
+            if p[0] > 0.5 {
+                ne.cost = f64::NAN;
+                ne.gradient.fill(f64::NAN);
+                ne.hessian.fill(f64::NAN);
+            }
+            ne
+        }
+    }
+
+    #[test]
+    fn never_steps_into_a_region_where_the_cost_is_not_a_number() {
+        let mut p = [-1.2, 1.0];
+        let inf = [f64::NEG_INFINITY, f64::INFINITY];
+        let report = solve(
+            &mut Undefined,
+            &mut p,
+            &[0, 1],
+            &[inf[0]; 2],
+            &[inf[1]; 2],
+            &LmOptions {
+                max_iterations: 200,
+                ..LmOptions::default()
+            },
+        );
+        assert!(p.iter().all(|v| v.is_finite()) && p[0] <= 0.5, "{p:?}");
+        assert!(report.final_cost.is_finite(), "{report:?}");
+        assert!(report.final_cost < report.initial_cost, "{report:?}");
+    }
+
+    #[test]
+    fn a_start_where_the_cost_is_not_a_number_is_reported_and_left_as_it_is() {
+        let mut p = [0.8, 1.0];
+        let inf = [f64::NEG_INFINITY, f64::INFINITY];
+        let report = solve(
+            &mut Undefined,
+            &mut p,
+            &[0, 1],
+            &[inf[0]; 2],
+            &[inf[1]; 2],
+            &LmOptions::default(),
+        );
+        assert_eq!(report.termination, Termination::NonFinite);
+        assert_eq!(p, [0.8, 1.0]);
+    }
+
     #[test]
     fn respects_bounds_and_fixed_parameters() {
         // Minimum at (1, 1) is outside x ≤ 0.5: the bounded optimum has x on the bound.
