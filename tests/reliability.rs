@@ -1,6 +1,7 @@
 //! A run killed after its initialization and resumed ends with the files of a run that
-//! was never interrupted, byte for byte (but for timings and the command line); the
-//! same run on another number of threads agrees within 1e-9; no number is NaN.
+//! was never interrupted, byte for byte (but for timings and the command line); a run
+//! stopped by SIGTERM exits with status 130 and says what it saved; the same run on
+//! another number of threads agrees within 1e-9; no number is NaN.
 
 use std::path::{Path, PathBuf};
 use std::process::{Command, Stdio};
@@ -183,6 +184,25 @@ fn a_killed_run_resumes_to_the_same_files_and_threads_do_not_change_the_result()
     for ((path, x), (_, y)) in a.iter().zip(&b) {
         assert!(x == y, "{} differs", path.display());
     }
+
+    // SIGTERM during the initialization: exit 130, saying that nothing was saved yet.
+    let child = softcap(&dir, &["capture", "cap", "-q", "-o", "term"])
+        .spawn()
+        .expect("start softcap");
+    std::thread::sleep(Duration::from_millis(1500));
+    let killed = Command::new("kill")
+        .args(["-TERM", &child.id().to_string()])
+        .status()
+        .unwrap();
+    assert!(killed.success());
+    let out = child.wait_with_output().unwrap();
+    let stderr = String::from_utf8_lossy(&out.stderr);
+    assert_eq!(out.status.code(), Some(130), "{stderr}");
+    assert!(
+        stderr.contains("interrupted during initialization: nothing was saved"),
+        "{stderr}"
+    );
+    assert!(!dir.join("term/checkpoint.json").exists());
 
     run(
         &dir,

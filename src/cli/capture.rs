@@ -125,6 +125,10 @@ pub struct CaptureArgs {
     /// tracked are not done again, and the result is the uninterrupted run's.
     #[arg(long)]
     resume: bool,
+    /// Only check the capture and the options (every file's header and end, sizes,
+    /// masks, the cameras' geometry), print what was found, and stop.
+    #[arg(long)]
+    check: bool,
     /// No progress bars or stage lines (errors and the summary still print).
     #[arg(long, short)]
     quiet: bool,
@@ -484,6 +488,17 @@ pub fn run(args: CaptureArgs) -> anyhow::Result<()> {
     let warnings = softcap::preflight::check_capture(&capture, scope)?;
     for warning in &warnings {
         eprintln!("warning: {warning}");
+    }
+    if args.check {
+        let frames = options.max_frames.unwrap_or(capture.frames().len());
+        println!(
+            "{}: {} cameras, {frames} frames{}: every image readable and complete, one size per camera{}; the options are valid",
+            args.capture.display(),
+            capture.calibration().len(),
+            if capture.has_masks() { " with masks" } else { "" },
+            if capture.has_masks() { ", every mask beside its image" } else { "" }
+        );
+        return Ok(());
     }
     prepare_output(&args)?;
     let info = RunInfo {
