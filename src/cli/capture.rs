@@ -489,14 +489,31 @@ pub fn run(args: CaptureArgs) -> anyhow::Result<()> {
     for warning in &warnings {
         eprintln!("warning: {warning}");
     }
+    // The clicks are read now, so a bad init.json stops the run before the output folder.
+    let clicks = match &options.init_source {
+        InitSource::File(p) => Some(p.clone()),
+        InitSource::Auto => Some(args.capture.join("init.json")).filter(|p| p.is_file()),
+        InitSource::Automatic => None,
+    };
+    if let Some(path) = clicks {
+        softcap::pipeline::read_clicks(&path, &capture, &model)?;
+    }
     if args.check {
         let frames = options.max_frames.unwrap_or(capture.frames().len());
         println!(
             "{}: {} cameras, {frames} frames{}: every image readable and complete, one size per camera{}; the options are valid",
             args.capture.display(),
             capture.calibration().len(),
-            if capture.has_masks() { " with masks" } else { "" },
-            if capture.has_masks() { ", every mask beside its image" } else { "" }
+            if capture.has_masks() {
+                " with masks"
+            } else {
+                ""
+            },
+            if capture.has_masks() {
+                ", every mask beside its image"
+            } else {
+                ""
+            }
         );
         return Ok(());
     }
