@@ -540,7 +540,10 @@ pub fn run(args: CaptureArgs) -> anyhow::Result<()> {
     }));
     save_when_interrupted(partial.clone())?;
     let lock = || partial.lock().unwrap_or_else(|e| e.into_inner());
-    let mut last_write = Instant::now();
+    // The next save: right after initialization, then every two seconds, or less often
+    // when saving takes long (a long sequence), so that it costs at most 5 % of the run.
+    let mut save_now = false;
+    let mut next_save = Instant::now();
     let mut write_error: Option<anyhow::Error> = None;
     let mut bar: Option<ProgressBar> = None;
     let mut progress = |p: Progress| match p {
@@ -560,7 +563,7 @@ pub fn run(args: CaptureArgs) -> anyhow::Result<()> {
             let mut state = lock();
             state.checkpoint = Some(checkpoint.clone());
             // Initialization is the costliest stage: saved at once.
-            last_write = Instant::now() - std::time::Duration::from_secs(3);
+            save_now = true;
         }
         Progress::Tracked {
             index,
@@ -580,12 +583,15 @@ pub fn run(args: CaptureArgs) -> anyhow::Result<()> {
             {
                 *slot = Some(tracked.clone());
             }
-            // At most every two seconds: a killed run keeps what was saved.
-            if last_write.elapsed().as_secs_f64() > 2.0 && write_error.is_none() {
+            // A killed run keeps what was saved.
+            if (save_now || Instant::now() >= next_save) && write_error.is_none() {
+                let t = Instant::now();
                 if let Err(e) = state.save() {
                     write_error = Some(e);
                 }
-                last_write = Instant::now();
+                let took = t.elapsed();
+                next_save = Instant::now() + (took * 20).max(std::time::Duration::from_secs(2));
+                save_now = false;
             }
         }
         // The check's warnings, repeated by the library, were printed already.
