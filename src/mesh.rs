@@ -43,35 +43,55 @@ impl Default for MeshOptions {
 /// surface-nets index of the sample (`u32`).
 const BYTES_PER_SAMPLE: u64 = 8;
 
-/// The memory [`extract`] needs at most, bytes: the largest segments' grids, as many
-/// at once as there are worker threads (segments are meshed in parallel). Grows as
-/// `1 / voxel³`: halving the voxel takes 8 times more.
-pub fn memory_estimate(posed: &PosedModel, options: &MeshOptions) -> u64 {
+/// Above this many bytes for all segments' grids together, [`extract`] meshes the
+/// segments one after another (each grid still filled in parallel) instead of at once.
+const PARALLEL_BYTES: u64 = 1 << 30;
+
+/// The bytes of each segment's grid.
+fn grid_bytes(posed: &PosedModel, options: &MeshOptions) -> Vec<u64> {
     let h = options.voxel;
-    let mut grids: Vec<u64> = (0..posed.model().segments().len())
-        .filter_map(|s| surface_box(posed, s))
-        .map(|(lo, hi)| {
-            (0..3)
-                .map(|k| ((hi[k] - lo[k]) / h).ceil().min(1e7) as u64 + 5)
-                .fold(1u64, u64::saturating_mul)
-                .saturating_mul(BYTES_PER_SAMPLE)
+    (0..posed.model().segments().len())
+        .map(|s| {
+            surface_box(posed, s).map_or(0, |(lo, hi)| {
+                (0..3)
+                    .map(|k| ((hi[k] - lo[k]) / h).ceil().min(1e7) as u64 + 5)
+                    .fold(1u64, u64::saturating_mul)
+                    .saturating_mul(BYTES_PER_SAMPLE)
+            })
         })
-        .collect();
-    grids.sort_unstable_by(|a, b| b.cmp(a));
-    grids
-        .into_iter()
-        .take(rayon::current_num_threads().max(1))
-        .fold(0u64, u64::saturating_add)
+        .collect()
+}
+
+/// The memory [`extract`] needs at most for its grids, bytes: all segments' grids when
+/// they are meshed at once (up to 1 GiB), else the largest one. Grows as `1 / voxel³`:
+/// halving the voxel takes 8 times more. It does not depend on the number of threads.
+pub fn memory_estimate(posed: &PosedModel, options: &MeshOptions) -> u64 {
+    let grids = grid_bytes(posed, options);
+    let all = grids.iter().copied().fold(0u64, u64::saturating_add);
+    if all <= PARALLEL_BYTES {
+        all
+    } else {
+        grids.into_iter().max().unwrap_or(0)
+    }
 }
 
 /// Extracts the skin of a posed model as a triangle mesh (world frame, metres,
 /// counter-clockwise seen from outside), with each vertex labelled by its segment.
 pub fn extract(posed: &PosedModel, options: &MeshOptions) -> TriMesh {
     let n = posed.model().segments().len();
-    let pieces: Vec<TriMesh> = (0..n)
-        .into_par_iter()
-        .map(|s| extract_segment(posed, s, options))
-        .collect();
+    let all = grid_bytes(posed, options)
+        .into_iter()
+        .fold(0u64, u64::saturating_add);
+    // Segments at once while their grids are small together; else one at a time, so
+    // that memory is bounded by the largest grid (`memory_estimate`).
+    let pieces: Vec<TriMesh> = if all <= PARALLEL_BYTES {
+        (0..n)
+            .into_par_iter()
+            .map(|s| extract_segment(posed, s, options))
+            .collect()
+    } else {
+        (0..n).map(|s| extract_segment(posed, s, options)).collect()
+    };
     let mut out = TriMesh {
         labels: Some(Vec::new()),
         ..TriMesh::default()

@@ -75,36 +75,50 @@ pub fn check_capture(capture: &Capture, scope: CheckScope) -> Result<Vec<String>
     let frames = scope.frames.map_or(all, |n| n.min(all));
     for (cam, named) in calib.iter().enumerate() {
         let mut size_problems = Vec::new();
-        let mut reference: Option<((u32, u32), PathBuf)> = None;
-        for index in 0..frames {
-            let path = capture.image_path(cam, index);
-            let size = match image_header(&path) {
-                Ok(size) => size,
-                Err(why) => {
-                    size_problems.push(format!("{}: {why}", path.display()));
-                    continue;
+        let sizes: Vec<Option<(u32, u32)>> = (0..frames)
+            .map(|index| {
+                let path = capture.image_path(cam, index);
+                match image_header(&path).and_then(|size| complete(&path).map(|()| size)) {
+                    Ok(size) => Some(size),
+                    Err(why) => {
+                        size_problems.push(format!("{}: {why}", path.display()));
+                        None
+                    }
                 }
-            };
-            if let Err(why) = complete(&path) {
-                size_problems.push(format!("{}: {why}", path.display()));
+            })
+            .collect();
+        // The camera's size is the one most of its images have (the earliest on a tie).
+        let mut counts: Vec<((u32, u32), usize)> = Vec::new();
+        for size in sizes.iter().flatten() {
+            match counts.iter_mut().find(|(s, _)| s == size) {
+                Some((_, n)) => *n += 1,
+                None => counts.push((*size, 1)),
             }
-            match &reference {
-                None => reference = Some((size, path.clone())),
-                Some((expected, first)) if *expected != size => size_problems.push(format!(
-                    "{}: {}, but camera `{}`'s other images are {} (as {})",
+        }
+        let reference = counts
+            .iter()
+            .fold(None::<&((u32, u32), usize)>, |best, c| match best {
+                Some(b) if b.1 >= c.1 => Some(b),
+                _ => Some(c),
+            })
+            .map(|(s, _)| *s);
+        for (index, size) in sizes.iter().enumerate() {
+            let Some(size) = *size else { continue };
+            let path = capture.image_path(cam, index);
+            if let Some(expected) = reference.filter(|e| *e != size) {
+                size_problems.push(format!(
+                    "{}: {}, but camera `{}`'s other images are {}",
                     path.display(),
                     pixels(size),
                     named.name,
-                    pixels(*expected),
-                    first.display()
-                )),
-                Some(_) => {}
+                    pixels(expected),
+                ));
             }
             if scope.masks {
                 let mask = capture.mask_path(cam, index);
                 if !mask.is_file() {
                     size_problems.push(format!(
-                        "{}: no such mask (the capture has masks/; every camera needs one per frame, or pass --ignore-masks)",
+                        "{}: no such mask (the capture has masks/, so every camera needs one per frame: add it, or move masks/ out of the capture to work without masks)",
                         mask.display()
                     ));
                     continue;
@@ -135,7 +149,7 @@ pub fn check_capture(capture: &Capture, scope: CheckScope) -> Result<Vec<String>
                 named.name
             ));
         }
-        if let Some(((w, h), _)) = reference {
+        if let Some((w, h)) = reference {
             let k = named.camera.k();
             let (cx, cy) = (k[(0, 2)], k[(1, 2)]);
             if !(0.0..=w as f64).contains(&cx) || !(0.0..=h as f64).contains(&cy) {
@@ -162,9 +176,9 @@ pub fn check_capture(capture: &Capture, scope: CheckScope) -> Result<Vec<String>
             }
         }
     }
-    if let Some(problem) = facing(capture) {
-        problems.push(problem);
-    }
+    let (problem, warning) = facing(capture);
+    problems.extend(problem);
+    warnings.extend(warning);
     if problems.is_empty() {
         Ok(warnings)
     } else {
@@ -218,7 +232,16 @@ fn complete(path: &Path) -> Result<(), String> {
         .map_err(|e| format!("cannot read the image: {e}"))?;
     let head = &head[..read];
     let ends_with = |marker: &[u8]| tail.windows(marker.len()).any(|w| w == marker);
-    if head.starts_with(&[0xFF, 0xD8]) && !ends_with(&[0xFF, 0xD9]) {
+    // Some cameras append data after the end-of-image marker (maker trailers, padding):
+    // then the file's segments are walked to find it.
+    let jpeg_ends = || -> Result<bool, String> {
+        if ends_with(&[0xFF, 0xD9]) {
+            return Ok(true);
+        }
+        let all = std::fs::read(path).map_err(|e| format!("cannot read the image: {e}"))?;
+        Ok(jpeg_reaches_its_end(&all))
+    };
+    if head.starts_with(&[0xFF, 0xD8]) && !jpeg_ends()? {
         return Err(format!(
             "the JPEG is cut short ({len} bytes, no end-of-image marker): it was copied or written incompletely"
         ));
@@ -231,11 +254,17 @@ fn complete(path: &Path) -> Result<(), String> {
     Ok(())
 }
 
-/// A problem when the cameras' optical axes meet behind some of them: a capture's
-/// cameras look at a common space, so a meeting point behind a camera means a
-/// calibration whose translations or rotations are the wrong way round (a flipped sign,
-/// or camera-to-world saved as world-to-camera). Parallel axes meet nowhere and pass.
-fn facing(capture: &Capture) -> Option<String> {
+/// The smallest spread of the optical axes for which their meeting point is judged:
+/// `λ_min / λ_max` of `Σ (I − d dᵀ)`, about `1 − cos 10°`. Nearly parallel axes (a
+/// frontal stereo rig) or opposed ones meet at a point that calibration noise of a
+/// tenth of a degree moves from far in front to far behind: they are not judged.
+const MIN_AXIS_SPREAD: f64 = 0.015;
+
+/// Where the cameras' optical axes meet, when they are spread enough to tell: behind most
+/// cameras is a problem (a calibration whose translations or rotations are the wrong way
+/// round: a flipped sign, or camera-to-world saved as world-to-camera), behind a few a
+/// warning. Cameras of a capture face a common space.
+fn facing(capture: &Capture) -> (Option<String>, Option<String>) {
     let calib = capture.calibration();
     let axes: Vec<_> = calib
         .cameras()
@@ -244,22 +273,143 @@ fn facing(capture: &Capture) -> Option<String> {
             c.ray(&nalgebra::Point2::new(k[(0, 2)], k[(1, 2)]))
         })
         .collect();
-    let meet = closest_point_to_rays(&axes)?;
+    let spread = axes
+        .iter()
+        .map(|(_, d)| nalgebra::Matrix3::identity() - d.as_ref() * d.transpose())
+        .sum::<nalgebra::Matrix3<f64>>()
+        .symmetric_eigen()
+        .eigenvalues;
+    if spread.min() < MIN_AXIS_SPREAD * spread.max() {
+        return (None, None);
+    }
+    let Some(meet) = closest_point_to_rays(&axes) else {
+        return (None, None);
+    };
     let behind: Vec<String> = calib
         .iter()
         .filter(|c| c.camera.camera_from_world(&meet).z <= 0.0)
         .map(|c| format!("`{}`", c.name))
         .collect();
     if behind.is_empty() {
-        return None;
+        return (None, None);
     }
-    Some(format!(
-        "{}: the cameras' optical axes meet at ({:.2}, {:.2}, {:.2}) m, behind camera{} {} — cameras of a capture face a common space; the translations' signs may be flipped, or the file may hold camera-to-world poses where world-to-camera ones belong (Xc = R·X + T)",
+    let text = format!(
+        "{}: the cameras' optical axes meet at ({:.2}, {:.2}, {:.2}) m, behind camera{} {}",
         capture.root().join("extri.yml").display(),
         meet.x,
         meet.y,
         meet.z,
         if behind.len() == 1 { "" } else { "s" },
         behind.join(", ")
-    ))
+    );
+    if 2 * behind.len() > calib.len() {
+        (
+            Some(format!(
+                "{text} — cameras of a capture face a common space; the translations' signs may be flipped, or the file may hold camera-to-world poses where world-to-camera ones belong (Xc = R·X + T)"
+            )),
+            None,
+        )
+    } else {
+        (
+            None,
+            Some(format!("{text}; check that those cameras face the subject")),
+        )
+    }
+}
+
+/// Whether a JPEG's segments lead to its end-of-image marker before the file ends: the
+/// header segments are skipped by their lengths and each scan's entropy-coded data up to
+/// the next marker (byte stuffing keeps `FF` followed by anything but `00` or a restart
+/// marker out of it). A structure that cannot be followed counts as complete: the
+/// decoder judges it.
+fn jpeg_reaches_its_end(data: &[u8]) -> bool {
+    let restart = |m: u8| (0xD0..=0xD7).contains(&m);
+    let mut i = 2;
+    loop {
+        let (Some(&ff), Some(&m)) = (data.get(i), data.get(i + 1)) else {
+            return false;
+        };
+        if ff != 0xFF {
+            return true;
+        }
+        match m {
+            0xD9 => return true,
+            0xFF => i += 1,
+            0x01 => i += 2,
+            m if restart(m) => i += 2,
+            m => {
+                let (Some(&hi), Some(&lo)) = (data.get(i + 2), data.get(i + 3)) else {
+                    return false;
+                };
+                i += 2 + usize::from(u16::from_be_bytes([hi, lo]));
+                if m == 0xDA {
+                    loop {
+                        let (Some(&a), Some(&b)) = (data.get(i), data.get(i + 1)) else {
+                            return false;
+                        };
+                        if a == 0xFF && b != 0x00 && !restart(b) {
+                            break;
+                        }
+                        i += 1;
+                    }
+                }
+            }
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// A small real JPEG (the image crate's encoder).
+    fn jpeg() -> Vec<u8> {
+        let img =
+            image::RgbImage::from_fn(64, 48, |x, y| image::Rgb([x as u8 * 4, y as u8 * 5, 77]));
+        let mut out = std::io::Cursor::new(Vec::new());
+        img.write_to(&mut out, image::ImageFormat::Jpeg).unwrap();
+        out.into_inner()
+    }
+
+    #[test]
+    fn a_jpeg_is_complete_with_trailing_data_and_not_when_cut() {
+        let full = jpeg();
+        assert!(jpeg_reaches_its_end(&full));
+        let mut trailer = full.clone();
+        trailer.extend(std::iter::repeat_n(0xAB, 4000));
+        assert!(jpeg_reaches_its_end(&trailer));
+        for cut in [full.len() - 2, full.len() / 2, 200] {
+            assert!(!jpeg_reaches_its_end(&full[..cut]), "cut at {cut}");
+        }
+    }
+
+    #[test]
+    fn files_cut_short_are_found_and_trailers_pass() {
+        let dir = std::env::temp_dir().join(format!("softcap-preflight-{}", std::process::id()));
+        std::fs::create_dir_all(&dir).unwrap();
+        let full = jpeg();
+        let cases = [
+            ("full.jpg", full.clone(), true),
+            ("cut.jpg", full[..full.len() / 2].to_vec(), false),
+            (
+                "trailer.jpg",
+                [full.clone(), vec![0x55; 3000]].concat(),
+                true,
+            ),
+        ];
+        for (name, bytes, ok) in cases {
+            let path = dir.join(name);
+            std::fs::write(&path, bytes).unwrap();
+            assert_eq!(complete(&path).is_ok(), ok, "{name}");
+        }
+        let mut png = std::io::Cursor::new(Vec::new());
+        image::GrayImage::new(32, 32)
+            .write_to(&mut png, image::ImageFormat::Png)
+            .unwrap();
+        let png = png.into_inner();
+        std::fs::write(dir.join("cut.png"), &png[..png.len() - 12]).unwrap();
+        assert!(complete(&dir.join("cut.png")).is_err());
+        std::fs::write(dir.join("full.png"), &png).unwrap();
+        assert!(complete(&dir.join("full.png")).is_ok());
+    }
 }

@@ -211,3 +211,60 @@ fn a_killed_run_resumes_to_the_same_files_and_threads_do_not_change_the_result()
     let d = max_relative(&whole, &result(&dir.join("one")), "result");
     assert!(d <= 1e-9, "1 thread against 2: relative difference {d:e}");
 }
+
+/// A run resumed in the middle of tracking (from the checkpoint an interruption after a
+/// given frame leaves) ends exactly as the uninterrupted run: the tracked frames' state,
+/// their failures included, carries the rest of the sequence as it did.
+#[test]
+fn a_run_resumed_in_the_middle_of_tracking_ends_as_the_uninterrupted_run() {
+    use softcap::pipeline::{Checkpoint, FrameState};
+    use softcap::{CaptureOptions, Progress, capture::Capture, model::Model, reconstruct};
+
+    let path = PathBuf::from(env!("CARGO_MANIFEST_DIR"))
+        .join("../shared/data/rendered/cesiumman_walk_trinocular");
+    let capture = Capture::open(&path).unwrap();
+    let model = Model::human().with_up(softcap::skeleton::Axis::Z);
+    let options = CaptureOptions {
+        max_frames: Some(14),
+        threads: Some(2),
+        ..CaptureOptions::default()
+    };
+    let mut checkpoint: Option<Checkpoint> = None;
+    let mut order: Vec<(usize, FrameState)> = Vec::new();
+    let whole = reconstruct(&capture, &model, &options, &mut |p| match p {
+        Progress::Checkpoint(c) => checkpoint = Some(c.clone()),
+        Progress::Tracked { index, state, .. } => order.push((index, state.clone())),
+        _ => {}
+    })
+    .unwrap();
+    let mut cut = checkpoint.expect("a checkpoint after initialization");
+    let initialized = cut.tracked_count();
+    // Interrupted after the initialization's frames and three more.
+    let kept = initialized + 3;
+    assert!(kept < order.len(), "{kept} of {} frames", order.len());
+    for (index, state) in &order[initialized..kept] {
+        cut.tracked[*index] = Some(state.clone());
+    }
+    // Through the file, as --resume reads it.
+    let text = serde_json::to_string(&cut).unwrap();
+    let resumed = reconstruct(
+        &capture,
+        &model,
+        &CaptureOptions {
+            resume: Some(serde_json::from_str(&text).unwrap()),
+            ..options
+        },
+        &mut |_| {},
+    )
+    .unwrap();
+    assert_eq!(
+        format!("{:?}", resumed.frames),
+        format!("{:?}", whole.frames)
+    );
+    assert_eq!(resumed.shape, whole.shape);
+    assert_eq!(resumed.initialization, whole.initialization);
+    assert_eq!(
+        format!("{:?}", resumed.sequence_flags),
+        format!("{:?}", whole.sequence_flags)
+    );
+}

@@ -2,6 +2,7 @@
 //! [`CaptureOptions`], [`reconstruct`], then the files.
 
 use std::path::PathBuf;
+use std::sync::atomic::{AtomicU8, Ordering};
 use std::sync::{Arc, Mutex};
 use std::time::Instant;
 
@@ -16,7 +17,7 @@ use softcap::io::result::{ResultFile, RunInfo, read_result, write_result};
 use softcap::model::Model;
 use softcap::pipeline::{
     CaptureOptions, Checkpoint, InitSource, Progress, Reconstruction, ShapePolicy,
-    SilhouetteSource, reconstruct,
+    SilhouetteSource, StageKind, reconstruct,
 };
 use softcap::pose::Pose;
 use softcap::skeleton::Axis;
@@ -389,9 +390,17 @@ struct Partial {
     info: RunInfo,
     checkpoint: Option<Checkpoint>,
     tracked: Vec<Option<(String, Pose)>>,
-    /// The final outputs are written: nothing is left to save.
-    finished: bool,
+    /// Frames were tracked since the last save.
+    dirty: bool,
 }
+
+/// Where a run is, for the interruption handler (read without the lock).
+const RUNNING: u8 = 0;
+/// The final outputs are being written: the checkpoint holds every tracked frame.
+const WRITING: u8 = 1;
+/// The outputs are written: nothing is left to save, and the run's own exit status
+/// stands.
+const FINISHED: u8 = 2;
 
 impl Partial {
     fn save(&self) -> anyhow::Result<()> {
@@ -420,22 +429,30 @@ impl Partial {
 }
 
 /// Saves the run's state on SIGINT, SIGTERM or SIGHUP, then exits with status 130.
-fn save_when_interrupted(partial: Arc<Mutex<Partial>>) -> anyhow::Result<()> {
+fn save_when_interrupted(partial: Arc<Mutex<Partial>>, phase: Arc<AtomicU8>) -> anyhow::Result<()> {
     ctrlc::set_handler(move || {
-        let state = partial.lock().unwrap_or_else(|e| e.into_inner());
-        if !state.finished {
-            match (&state.checkpoint, state.save()) {
-                (Some(c), Ok(())) => eprintln!(
-                    "\ninterrupted: {} of {} frames tracked are saved in {}; rerun the same command with --resume to continue",
-                    c.tracked_count(),
-                    c.frames.len(),
-                    state.dir.join(checkpoint_io::FILE_NAME).display()
-                ),
-                (None, _) => eprintln!(
-                    "\ninterrupted during initialization: nothing was saved to resume from"
-                ),
-                (Some(_), Err(e)) => eprintln!("\ninterrupted, and saving the run failed: {e:#}"),
+        match phase.load(Ordering::SeqCst) {
+            FINISHED => return,
+            WRITING => {
+                eprintln!(
+                    "\ninterrupted while writing the outputs: the checkpoint keeps every tracked frame; rerun the same command with --resume to fit and write them again"
+                );
+                std::process::exit(130);
             }
+            _ => {}
+        }
+        let state = partial.lock().unwrap_or_else(|e| e.into_inner());
+        match (&state.checkpoint, state.save()) {
+            (Some(c), Ok(())) => eprintln!(
+                "\ninterrupted: {} of {} frames tracked are saved in {}; rerun the same command with --resume to continue",
+                c.tracked_count(),
+                c.frames.len(),
+                state.dir.join(checkpoint_io::FILE_NAME).display()
+            ),
+            (None, _) => eprintln!(
+                "\ninterrupted during initialization: nothing was saved to resume from"
+            ),
+            (Some(_), Err(e)) => eprintln!("\ninterrupted, and saving the run failed: {e:#}"),
         }
         std::process::exit(130);
     })
@@ -535,10 +552,18 @@ pub fn run(args: CaptureArgs) -> anyhow::Result<()> {
         cameras: capture.calibration().names(),
         info: info.clone(),
         checkpoint: options.resume.clone(),
-        tracked: vec![None; frames],
-        finished: false,
+        // A resumed run's frames are in its partial result from the start.
+        tracked: (0..frames)
+            .map(|i| {
+                let c = options.resume.as_ref()?;
+                let state = c.tracked.get(i)?.as_ref()?;
+                Some((c.frames.get(i)?.clone(), state.pose()))
+            })
+            .collect(),
+        dirty: false,
     }));
-    save_when_interrupted(partial.clone())?;
+    let phase = Arc::new(AtomicU8::new(RUNNING));
+    save_when_interrupted(partial.clone(), phase.clone())?;
     let lock = || partial.lock().unwrap_or_else(|e| e.into_inner());
     // The next save: right after initialization, then every two seconds, or less often
     // when saving takes long (a long sequence), so that it costs at most 5 % of the run.
@@ -550,6 +575,18 @@ pub fn run(args: CaptureArgs) -> anyhow::Result<()> {
         Progress::Stage { stage, steps } => {
             if let Some(b) = bar.take() {
                 b.finish_and_clear();
+            }
+            // Tracking is over: every tracked frame is saved before the global fit.
+            if !matches!(stage, StageKind::Initialization | StageKind::Tracking)
+                && write_error.is_none()
+            {
+                let mut state = lock();
+                if state.dirty
+                    && let Err(e) = state.save()
+                {
+                    write_error = Some(e);
+                }
+                state.dirty = false;
             }
             bar = Some(progress::bar(quiet, &stage.to_string(), steps));
         }
@@ -583,12 +620,14 @@ pub fn run(args: CaptureArgs) -> anyhow::Result<()> {
             {
                 *slot = Some(tracked.clone());
             }
+            state.dirty = true;
             // A killed run keeps what was saved.
             if (save_now || Instant::now() >= next_save) && write_error.is_none() {
                 let t = Instant::now();
                 if let Err(e) = state.save() {
                     write_error = Some(e);
                 }
+                state.dirty = false;
                 let took = t.elapsed();
                 next_save = Instant::now() + (took * 20).max(std::time::Duration::from_secs(2));
                 save_now = false;
@@ -618,8 +657,7 @@ pub fn run(args: CaptureArgs) -> anyhow::Result<()> {
     };
     let t = Instant::now();
     let mut writing: Option<ProgressBar> = None;
-    // Under the lock: an interruption now waits for the outputs, then has nothing to do.
-    let mut state = lock();
+    phase.store(WRITING, Ordering::SeqCst);
     write_outputs(
         &args.output,
         &model,
@@ -638,13 +676,12 @@ pub fn run(args: CaptureArgs) -> anyhow::Result<()> {
     if let Some(b) = writing {
         b.finish_and_clear();
     }
-    state.finished = true;
+    phase.store(FINISHED, Ordering::SeqCst);
     let checkpoint = args.output.join(checkpoint_io::FILE_NAME);
     if checkpoint.exists() {
         std::fs::remove_file(&checkpoint)
             .with_context(|| format!("removing the finished run's {}", checkpoint.display()))?;
     }
-    drop(state);
     let write_s = t.elapsed().as_secs_f64();
     report(&model, &result);
     println!("writing the outputs: {write_s:.1} s");

@@ -42,12 +42,8 @@ fn read_elements(path: &Path) -> Result<ply_rs_bw::ply::Ply<DefaultElement>, IoE
         if buf.is_empty() {
             break;
         }
-        extra += match ply.header.encoding {
-            ply_rs_bw::ply::Encoding::Ascii => {
-                buf.iter().filter(|b| !b.is_ascii_whitespace()).count()
-            }
-            _ => buf.len(),
-        };
+        // A line end or two after the data is what some writers add: not data.
+        extra += buf.iter().filter(|b| !b.is_ascii_whitespace()).count();
         let n = buf.len();
         reader.consume(n);
     }

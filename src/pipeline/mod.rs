@@ -393,10 +393,7 @@ impl Working {
             iterations: self.iterations,
             agreement: self.tracking_agreement.clone(),
             reinitialized: self.reinitialized,
-            non_finite_cost: match &self.failure {
-                Some(FitFailure::NonFinite { initial_cost }) => Some(*initial_cost),
-                _ => None,
-            },
+            failure: self.failure.as_ref().map(resume::FailureState::from),
         }
     }
 
@@ -418,9 +415,7 @@ impl Working {
             iterations: state.iterations,
             tracking_agreement: state.agreement.clone(),
             reinitialized: state.reinitialized,
-            failure: state
-                .non_finite_cost
-                .map(|initial_cost| FitFailure::NonFinite { initial_cost }),
+            failure: state.failure.as_ref().map(resume::FailureState::failure),
         })
     }
 }

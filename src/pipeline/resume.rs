@@ -13,13 +13,14 @@ use serde::{Deserialize, Serialize};
 
 use super::InitReport;
 use super::quality::Agreement;
+use crate::fit::FitFailure;
 use crate::model::Model;
 use crate::pose::{Pose, Shape};
 
 /// The format name in every checkpoint file.
 pub const FORMAT: &str = "softcap-checkpoint";
 /// The checkpoint format's version; a checkpoint of another version is refused.
-pub const VERSION: u32 = 1;
+pub const VERSION: u32 = 2;
 
 /// A run's state after initialization and some frames of tracking.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -64,8 +65,78 @@ pub struct FrameState {
     pub iterations: usize,
     pub agreement: Option<Agreement>,
     pub reinitialized: bool,
-    /// The initial cost of a fit whose cost was not finite.
-    pub non_finite_cost: Option<f64>,
+    /// Why the frame's fit is not to be trusted, if it is not.
+    pub failure: Option<FailureState>,
+}
+
+impl FrameState {
+    /// The frame's pose.
+    pub fn pose(&self) -> Pose {
+        pose_of(&self.pose)
+    }
+}
+
+/// A [`FitFailure`] as a checkpoint holds it: a cost that was not finite is kept as its
+/// bits, since JSON has no NaN or infinity.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(tag = "kind", rename_all = "snake_case")]
+pub enum FailureState {
+    NothingFree,
+    NonFinite {
+        /// `f64::to_bits` of the initial cost.
+        initial_cost_bits: u64,
+    },
+    TooFewInliers {
+        frame: usize,
+        fraction: f64,
+        needed: f64,
+        distance_m: f64,
+    },
+}
+
+impl From<&FitFailure> for FailureState {
+    fn from(f: &FitFailure) -> Self {
+        match *f {
+            FitFailure::NothingFree => FailureState::NothingFree,
+            FitFailure::NonFinite { initial_cost } => FailureState::NonFinite {
+                initial_cost_bits: initial_cost.to_bits(),
+            },
+            FitFailure::TooFewInliers {
+                frame,
+                fraction,
+                needed,
+                distance_m,
+            } => FailureState::TooFewInliers {
+                frame,
+                fraction,
+                needed,
+                distance_m,
+            },
+        }
+    }
+}
+
+impl FailureState {
+    /// The failure it holds.
+    pub fn failure(&self) -> FitFailure {
+        match *self {
+            FailureState::NothingFree => FitFailure::NothingFree,
+            FailureState::NonFinite { initial_cost_bits } => FitFailure::NonFinite {
+                initial_cost: f64::from_bits(initial_cost_bits),
+            },
+            FailureState::TooFewInliers {
+                frame,
+                fraction,
+                needed,
+                distance_m,
+            } => FitFailure::TooFewInliers {
+                frame,
+                fraction,
+                needed,
+                distance_m,
+            },
+        }
+    }
 }
 
 impl Checkpoint {
@@ -161,5 +232,59 @@ pub(crate) fn pose_of(params: &[f64]) -> Pose {
     Pose {
         translation: nalgebra::Vector3::new(params[0], params[1], params[2]),
         angles: params[crate::pose::TRANSLATION_LEN..].to_vec(),
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn every_fit_failure_survives_the_file() {
+        let failures = [
+            FitFailure::NothingFree,
+            FitFailure::NonFinite {
+                initial_cost: f64::NAN,
+            },
+            FitFailure::NonFinite {
+                initial_cost: f64::NEG_INFINITY,
+            },
+            FitFailure::TooFewInliers {
+                frame: 3,
+                fraction: 0.1 + 0.2,
+                needed: 0.5,
+                distance_m: 0.02,
+            },
+        ];
+        for f in failures {
+            let state = FrameState {
+                pose: vec![0.1 + 0.2, -1e-300, 3.0, std::f64::consts::PI],
+                around: Some(vec![1.0 / 3.0; 4]),
+                iterations: 7,
+                agreement: Some(Agreement {
+                    iou: vec![Some(0.9), None],
+                    point_masks: false,
+                    inliers: Some(2.0 / 3.0),
+                }),
+                reinitialized: true,
+                failure: Some(FailureState::from(&f)),
+            };
+            let text = serde_json::to_string(&state).unwrap();
+            let back: FrameState = serde_json::from_str(&text).unwrap();
+            assert_eq!(
+                back.pose.iter().map(|v| v.to_bits()).collect::<Vec<_>>(),
+                state.pose.iter().map(|v| v.to_bits()).collect::<Vec<_>>()
+            );
+            assert_eq!(back.around, state.around);
+            assert_eq!(back.agreement, state.agreement);
+            let again = back.failure.unwrap().failure();
+            match (&again, &f) {
+                (
+                    FitFailure::NonFinite { initial_cost: a },
+                    FitFailure::NonFinite { initial_cost: b },
+                ) => assert_eq!(a.to_bits(), b.to_bits()),
+                _ => assert_eq!(again, f),
+            }
+        }
     }
 }
