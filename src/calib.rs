@@ -389,11 +389,6 @@ fn parse_matrix(
     Ok(Node::Matrix { rows, cols, data })
 }
 
-fn read_nodes(path: &Path) -> Result<BTreeMap<String, Node>, CalibError> {
-    let text = std::fs::read_to_string(path).map_err(|e| IoError::os(path, e))?;
-    parse(path, &text)
-}
-
 fn names_of(path: &Path, nodes: &BTreeMap<String, Node>) -> Result<Vec<String>, CalibError> {
     match nodes.get("names") {
         Some(Node::List(names)) => Ok(names.clone()),
@@ -457,7 +452,13 @@ fn required<'a>(
 
 /// Reads `intri.yml`: camera names in file order and their intrinsics.
 pub fn read_intrinsics(path: &Path) -> Result<Vec<(String, Intrinsics)>, CalibError> {
-    let nodes = read_nodes(path)?;
+    let text = std::fs::read_to_string(path).map_err(|e| IoError::os(path, e))?;
+    parse_intrinsics(&text, path)
+}
+
+/// Parses the text of an `intri.yml` (see [`read_intrinsics`]); `path` names it in errors.
+pub fn parse_intrinsics(text: &str, path: &Path) -> Result<Vec<(String, Intrinsics)>, CalibError> {
+    let nodes = parse(path, text)?;
     let names = names_of(path, &nodes)?;
     let mut out = Vec::with_capacity(names.len());
     for name in names {
@@ -511,7 +512,13 @@ pub fn read_intrinsics(path: &Path) -> Result<Vec<(String, Intrinsics)>, CalibEr
 
 /// Reads `extri.yml`: camera names and their world → camera rotation and translation.
 pub fn read_extrinsics(path: &Path) -> Result<Vec<(String, Extrinsics)>, CalibError> {
-    let nodes = read_nodes(path)?;
+    let text = std::fs::read_to_string(path).map_err(|e| IoError::os(path, e))?;
+    parse_extrinsics(&text, path)
+}
+
+/// Parses the text of an `extri.yml` (see [`read_extrinsics`]); `path` names it in errors.
+pub fn parse_extrinsics(text: &str, path: &Path) -> Result<Vec<(String, Extrinsics)>, CalibError> {
+    let nodes = parse(path, text)?;
     let names = names_of(path, &nodes)?;
     let mut out = Vec::with_capacity(names.len());
     for name in names {

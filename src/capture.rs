@@ -128,8 +128,14 @@ fn list_images(dir: &Path) -> Result<Vec<(String, String)>, IoError> {
 }
 
 fn decode(path: &Path) -> Result<image::DynamicImage, CaptureError> {
-    image::ImageReader::open(path)
-        .map_err(|e| IoError::os(path, e))?
+    let bytes = std::fs::read(path).map_err(|e| IoError::os(path, e))?;
+    decode_image(&bytes, path)
+}
+
+/// Decodes the bytes of an image or mask file (PNG or JPEG, recognised by content) as a
+/// capture's frames are decoded; `path` names it in errors.
+pub fn decode_image(bytes: &[u8], path: &Path) -> Result<image::DynamicImage, CaptureError> {
+    image::ImageReader::new(std::io::Cursor::new(bytes))
         .with_guessed_format()
         .map_err(|e| IoError::os(path, e))?
         .decode()
@@ -145,7 +151,17 @@ fn read_info(path: &Path) -> Result<CaptureInfo, CaptureError> {
         return Ok(CaptureInfo::default());
     }
     let text = std::fs::read_to_string(path).map_err(|e| IoError::os(path, e))?;
-    let info: CaptureInfo = serde_json::from_str(&text).map_err(|e| CaptureError::Info {
+    parse_info(&text, path)
+}
+
+/// The frame rate the text of a `capture.json` states (`None` when it states none);
+/// `path` names it in errors.
+pub fn parse_fps(text: &str, path: &Path) -> Result<Option<f64>, CaptureError> {
+    Ok(parse_info(text, path)?.fps)
+}
+
+fn parse_info(text: &str, path: &Path) -> Result<CaptureInfo, CaptureError> {
+    let info: CaptureInfo = serde_json::from_str(text).map_err(|e| CaptureError::Info {
         path: path.to_path_buf(),
         message: format!("{e} (expected e.g. {{ \"fps\": 25 }})"),
     })?;

@@ -24,6 +24,11 @@ pub fn read_pfm(path: &Path) -> Result<FloatMap, IoError> {
     std::fs::File::open(path)
         .and_then(|mut f| f.read_to_end(&mut bytes))
         .map_err(|e| IoError::os(path, e))?;
+    parse_pfm(&bytes, path)
+}
+
+/// Parses the bytes of a grey PFM file (see [`read_pfm`]); `path` names it in errors.
+pub fn parse_pfm(bytes: &[u8], path: &Path) -> Result<FloatMap, IoError> {
     // Three whitespace-terminated header tokens after the magic.
     let mut pos = 0;
     let mut tokens = Vec::new();

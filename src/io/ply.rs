@@ -27,9 +27,15 @@ fn scalar(p: &Property) -> Option<f64> {
     })
 }
 
-fn read_elements(path: &Path) -> Result<ply_rs_bw::ply::Ply<DefaultElement>, IoError> {
-    let file = std::fs::File::open(path).map_err(|e| IoError::os(path, e))?;
-    let mut reader = std::io::BufReader::new(file);
+fn read_bytes(path: &Path) -> Result<Vec<u8>, IoError> {
+    std::fs::read(path).map_err(|e| IoError::os(path, e))
+}
+
+fn parse_elements(
+    bytes: &[u8],
+    path: &Path,
+) -> Result<ply_rs_bw::ply::Ply<DefaultElement>, IoError> {
+    let mut reader = bytes;
     Parser::<DefaultElement>::new()
         .read_ply(&mut reader)
         .map_err(|e| IoError::format(path, format!("not a readable PLY file: {e}")))
@@ -58,13 +64,25 @@ fn vertices_of(
 /// Reads the vertices of a PLY file as a point cloud. Non-finite points are kept; the
 /// caller decides (observations reject them with a count).
 pub fn read_points(path: &Path) -> Result<Vec<Point3<f64>>, IoError> {
-    let ply = read_elements(path)?;
+    parse_points(&read_bytes(path)?, path)
+}
+
+/// Parses the bytes of a PLY file as a point cloud (see [`read_points`]); `path` names
+/// it in errors.
+pub fn parse_points(bytes: &[u8], path: &Path) -> Result<Vec<Point3<f64>>, IoError> {
+    let ply = parse_elements(bytes, path)?;
     vertices_of(path, &ply)
 }
 
 /// Reads a PLY triangle mesh (polygons are fanned into triangles).
 pub fn read_mesh(path: &Path) -> Result<TriMesh, IoError> {
-    let ply = read_elements(path)?;
+    parse_mesh(&read_bytes(path)?, path)
+}
+
+/// Parses the bytes of a PLY triangle mesh (see [`read_mesh`]); `path` names it in
+/// errors.
+pub fn parse_mesh(bytes: &[u8], path: &Path) -> Result<TriMesh, IoError> {
+    let ply = parse_elements(bytes, path)?;
     let vertices = vertices_of(path, &ply)?;
     let mut triangles = Vec::new();
     if let Some(faces) = ply.payload.get("face") {

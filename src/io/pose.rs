@@ -47,14 +47,18 @@ pub fn read_pose(path: &Path, model: &Model) -> Result<(Pose, Shape), IoError> {
 /// The world's up axis a pose file states (`y` when it states none).
 pub fn read_pose_up(path: &Path) -> Result<crate::skeleton::Axis, IoError> {
     let text = std::fs::read_to_string(path).map_err(|e| IoError::os(path, e))?;
-    let file: PoseFile = serde_json::from_str(&text)
-        .map_err(|e| IoError::format(path, format!("not a pose file: {e}")))?;
+    parse_pose_up(&text).map_err(|m| IoError::format(path, m))
+}
+
+/// The world's up axis pose-file text states (`y` when it states none); the error is a
+/// message without the file name.
+pub fn parse_pose_up(text: &str) -> Result<crate::skeleton::Axis, String> {
+    let file: PoseFile = serde_json::from_str(text).map_err(|e| format!("not a pose file: {e}"))?;
     match file.up.as_deref().unwrap_or("y") {
         "y" => Ok(crate::skeleton::Axis::Y),
         "z" => Ok(crate::skeleton::Axis::Z),
-        other => Err(IoError::format(
-            path,
-            format!("\"up\": \"{other}\": the world's up axis must be \"y\" or \"z\""),
+        other => Err(format!(
+            "\"up\": \"{other}\": the world's up axis must be \"y\" or \"z\""
         )),
     }
 }

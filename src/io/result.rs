@@ -303,7 +303,12 @@ pub fn write_result(path: &Path, file: &ResultFile) -> Result<(), IoError> {
 /// Reads a `result.json`.
 pub fn read_result(path: &Path) -> Result<ResultFile, IoError> {
     let text = std::fs::read_to_string(path).map_err(|e| IoError::os(path, e))?;
-    let file: ResultFile = serde_json::from_str(&text)
+    parse_result(&text, path)
+}
+
+/// Parses the text of a `result.json` (see [`read_result`]); `path` names it in errors.
+pub fn parse_result(text: &str, path: &Path) -> Result<ResultFile, IoError> {
+    let file: ResultFile = serde_json::from_str(text)
         .map_err(|e| IoError::format(path, format!("not a softcap result file: {e}")))?;
     if file.format != FORMAT || !(OLDEST_VERSION..=VERSION).contains(&file.version) {
         return Err(IoError::format(

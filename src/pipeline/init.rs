@@ -170,7 +170,18 @@ pub fn read_clicks(path: &Path, capture: &Capture, model: &Model) -> Result<Clic
         path: path.to_path_buf(),
         source,
     })?;
-    let file: InitFile = serde_json::from_str(&text).map_err(|e| InitError::Parse {
+    parse_clicks(&text, path, capture, model)
+}
+
+/// Parses and triangulates the text of an `init.json` (see [`read_clicks`]); `path`
+/// names it in errors.
+pub fn parse_clicks(
+    text: &str,
+    path: &Path,
+    capture: &Capture,
+    model: &Model,
+) -> Result<Clicks, InitError> {
+    let file: InitFile = serde_json::from_str(text).map_err(|e| InitError::Parse {
         path: path.to_path_buf(),
         line: e.line(),
         column: e.column(),
