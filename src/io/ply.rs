@@ -7,8 +7,8 @@
 use std::path::Path;
 
 use nalgebra::Point3;
-use ply_rs_bw::parser::Parser;
-use ply_rs_bw::ply::{DefaultElement, Property};
+use ply_rs_bw::parser::{Parser, Reader};
+use ply_rs_bw::ply::{DefaultElement, Ply, Property};
 
 use super::{IoError, write_atomic};
 use crate::mesh::TriMesh;
@@ -35,10 +35,32 @@ fn parse_elements(
     bytes: &[u8],
     path: &Path,
 ) -> Result<ply_rs_bw::ply::Ply<DefaultElement>, IoError> {
-    let mut reader = bytes;
-    Parser::<DefaultElement>::new()
-        .read_ply(&mut reader)
-        .map_err(|e| IoError::format(path, format!("not a readable PLY file: {e}")))
+    let unreadable = |e| IoError::format(path, format!("not a readable PLY file: {e}"));
+    let parser = Parser::<DefaultElement>::new();
+    let mut reader = Reader::new(bytes);
+    let header = parser.read_header(&mut reader).map_err(unreadable)?;
+    // An entry without properties takes no bytes, so a binary file could declare any
+    // number of them and the reader would collect them until memory runs out.
+    if let Some(e) = header
+        .elements
+        .values()
+        .find(|e| e.count > 0 && e.properties.is_empty())
+    {
+        return Err(IoError::format(
+            path,
+            format!(
+                "PLY element `{}` declares {} entries but no properties",
+                e.name, e.count
+            ),
+        ));
+    }
+    let payload = parser
+        .read_payload(&mut reader, &header)
+        .map_err(unreadable)?;
+    let mut ply = Ply::new();
+    ply.header = header;
+    ply.payload = payload;
+    Ok(ply)
 }
 
 fn vertices_of(
