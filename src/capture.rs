@@ -132,17 +132,40 @@ fn decode(path: &Path) -> Result<image::DynamicImage, CaptureError> {
     decode_image(&bytes, path)
 }
 
+/// The most pixels an image or mask of a capture may have: 8192 × 8192, twice an 8K
+/// (7680 × 4320) frame. The header is checked before anything is decoded, so a small
+/// file declaring a huge image is refused at once instead of taking seconds and
+/// gigabytes to decode and convert.
+pub const MAX_IMAGE_PIXELS: u64 = 1 << 26;
+
 /// Decodes the bytes of an image or mask file (PNG or JPEG, recognised by content) as a
-/// capture's frames are decoded; `path` names it in errors.
+/// capture's frames are decoded; `path` names it in errors. Images of more than
+/// [`MAX_IMAGE_PIXELS`] are refused.
 pub fn decode_image(bytes: &[u8], path: &Path) -> Result<image::DynamicImage, CaptureError> {
-    image::ImageReader::new(std::io::Cursor::new(bytes))
-        .with_guessed_format()
-        .map_err(|e| IoError::os(path, e))?
-        .decode()
-        .map_err(|e| CaptureError::Unreadable {
-            path: path.to_path_buf(),
-            message: e.to_string(),
-        })
+    let unreadable = |message: String| CaptureError::Unreadable {
+        path: path.to_path_buf(),
+        message,
+    };
+    let reader = || {
+        image::ImageReader::new(std::io::Cursor::new(bytes))
+            .with_guessed_format()
+            .map_err(|e| IoError::os(path, e))
+    };
+    let (width, height) = reader()?
+        .into_dimensions()
+        .map_err(|e| unreadable(e.to_string()))?;
+    if u64::from(width) * u64::from(height) > MAX_IMAGE_PIXELS {
+        return Err(unreadable(format!(
+            "{width} × {height} pixels, more than the {MAX_IMAGE_PIXELS} (8192 × 8192) a \
+             capture image may have"
+        )));
+    }
+    let mut limits = image::Limits::default();
+    // The decoded buffer: at most 8 bytes (16-bit RGBA) per pixel.
+    limits.max_alloc = Some(8 * MAX_IMAGE_PIXELS);
+    let mut reader = reader()?;
+    reader.limits(limits);
+    reader.decode().map_err(|e| unreadable(e.to_string()))
 }
 
 /// Reads `capture.json` when it exists.
