@@ -14,11 +14,8 @@ use std::io::{Read, Seek, SeekFrom};
 use std::path::{Path, PathBuf};
 
 use crate::camera::closest_point_to_rays;
-use crate::capture::Capture;
+use crate::capture::{Capture, MAX_IMAGE_PIXELS};
 
-/// The largest image softcap accepts, in pixels per view (a 100-megapixel view takes
-/// 300 MB decoded; a header stating more is refused before anything is allocated).
-pub const MAX_PIXELS: u64 = 100_000_000;
 
 /// At most this many problems of one kind are listed per camera; the rest are counted.
 const LISTED_PER_CAMERA: usize = 3;
@@ -201,11 +198,11 @@ fn image_header(path: &Path) -> Result<(u32, u32), String> {
         .map_err(|e| format!("cannot read the image: {e}"))?
         .into_dimensions()
         .map_err(|e| format!("not a readable image: {e}"))?;
-    if w as u64 * h as u64 > MAX_PIXELS {
+    if w as u64 * h as u64 > MAX_IMAGE_PIXELS {
         return Err(format!(
-            "{}: larger than the {} megapixels softcap handles per view",
+            "{}: larger than the {:.0} megapixels softcap decodes per view",
             pixels((w, h)),
-            MAX_PIXELS / 1_000_000
+            MAX_IMAGE_PIXELS as f64 / 1e6
         ));
     }
     if w == 0 || h == 0 {

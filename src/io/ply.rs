@@ -7,8 +7,8 @@
 use std::path::Path;
 
 use nalgebra::Point3;
-use ply_rs_bw::parser::Parser;
-use ply_rs_bw::ply::{DefaultElement, Property};
+use ply_rs_bw::parser::{Parser, Reader};
+use ply_rs_bw::ply::{DefaultElement, Ply, Property};
 
 use super::{IoError, write_atomic};
 use crate::mesh::TriMesh;
@@ -27,29 +27,42 @@ fn scalar(p: &Property) -> Option<f64> {
     })
 }
 
-fn read_elements(path: &Path) -> Result<ply_rs_bw::ply::Ply<DefaultElement>, IoError> {
-    use std::io::BufRead;
-    let file = std::fs::File::open(path).map_err(|e| IoError::os(path, e))?;
-    let mut reader = std::io::BufReader::new(file);
-    let ply = Parser::<DefaultElement>::new()
-        .read_ply(&mut reader)
-        .map_err(|e| IoError::format(path, parse_failure(&e.to_string())))?;
-    // Data beyond the declared elements means the header's counts are wrong: reading
-    // only what it declares would silently drop the rest.
-    let mut extra = 0usize;
-    loop {
-        let buf = reader.fill_buf().map_err(|e| IoError::os(path, e))?;
-        if buf.is_empty() {
-            break;
-        }
-        // A line end or two after the data is what some writers add: not data.
-        extra += buf.iter().filter(|b| !b.is_ascii_whitespace()).count();
-        let n = buf.len();
-        reader.consume(n);
+fn read_bytes(path: &Path) -> Result<Vec<u8>, IoError> {
+    std::fs::read(path).map_err(|e| IoError::os(path, e))
+}
+
+fn parse_elements(
+    bytes: &[u8],
+    path: &Path,
+) -> Result<ply_rs_bw::ply::Ply<DefaultElement>, IoError> {
+    let unreadable =
+        |e: ply_rs_bw::parser::ParseError| IoError::format(path, parse_failure(&e.to_string()));
+    let parser = Parser::<DefaultElement>::new();
+    let mut reader = Reader::new(bytes);
+    let header = parser.read_header(&mut reader).map_err(unreadable)?;
+    // An entry without properties takes no bytes, so a binary file could declare any
+    // number of them and the reader would collect them until memory runs out.
+    if let Some(e) = header
+        .elements
+        .values()
+        .find(|e| e.count > 0 && e.properties.is_empty())
+    {
+        return Err(IoError::format(
+            path,
+            format!(
+                "PLY element `{}` declares {} entries but no properties",
+                e.name, e.count
+            ),
+        ));
     }
-    if extra > 0 {
-        let declared: Vec<String> = ply
-            .header
+    let payload = parser
+        .read_payload(&mut reader, &header)
+        .map_err(unreadable)?;
+    // Data beyond the declared elements means the header's counts are wrong: reading
+    // only what it declares would silently drop the rest. (A line end or two after the
+    // data is what some writers add: not data.)
+    if reader.get_ref().iter().any(|b| !b.is_ascii_whitespace()) {
+        let declared: Vec<String> = header
             .elements
             .iter()
             .map(|(name, e)| format!("{} `{name}`", e.count))
@@ -62,6 +75,9 @@ fn read_elements(path: &Path) -> Result<ply_rs_bw::ply::Ply<DefaultElement>, IoE
             ),
         ));
     }
+    let mut ply = Ply::new();
+    ply.header = header;
+    ply.payload = payload;
     Ok(ply)
 }
 
@@ -114,13 +130,25 @@ fn vertices_of(
 /// Reads the vertices of a PLY file as a point cloud. Non-finite points are kept; the
 /// caller decides (observations reject them with a count).
 pub fn read_points(path: &Path) -> Result<Vec<Point3<f64>>, IoError> {
-    let ply = read_elements(path)?;
+    parse_points(&read_bytes(path)?, path)
+}
+
+/// Parses the bytes of a PLY file as a point cloud (see [`read_points`]); `path` names
+/// it in errors.
+pub fn parse_points(bytes: &[u8], path: &Path) -> Result<Vec<Point3<f64>>, IoError> {
+    let ply = parse_elements(bytes, path)?;
     vertices_of(path, &ply)
 }
 
 /// Reads a PLY triangle mesh (polygons are fanned into triangles).
 pub fn read_mesh(path: &Path) -> Result<TriMesh, IoError> {
-    let ply = read_elements(path)?;
+    parse_mesh(&read_bytes(path)?, path)
+}
+
+/// Parses the bytes of a PLY triangle mesh (see [`read_mesh`]); `path` names it in
+/// errors.
+pub fn parse_mesh(bytes: &[u8], path: &Path) -> Result<TriMesh, IoError> {
+    let ply = parse_elements(bytes, path)?;
     let vertices = vertices_of(path, &ply)?;
     let mut triangles = Vec::new();
     if let Some(faces) = ply.payload.get("face") {
