@@ -143,6 +143,10 @@ fn decode(path: &Path) -> Result<image::DynamicImage, CaptureError> {
 /// gigabytes to decode and convert.
 pub const MAX_IMAGE_PIXELS: u64 = 1 << 26;
 
+/// The most pixels a JPEG may declare per byte of its file: ten times what a flat grey
+/// 8K frame compresses to (85).
+pub const MAX_JPEG_PIXELS_PER_BYTE: u64 = 1024;
+
 /// Decodes the bytes of an image or mask file (PNG or JPEG, recognised by content) as a
 /// capture's frames are decoded; `path` names it in errors. Images of more than
 /// [`MAX_IMAGE_PIXELS`] are refused.
@@ -163,6 +167,17 @@ pub fn decode_image(bytes: &[u8], path: &Path) -> Result<image::DynamicImage, Ca
         return Err(unreadable(format!(
             "{width} × {height} pixels, more than the {MAX_IMAGE_PIXELS} (8192 × 8192) a \
              capture image may have"
+        )));
+    }
+    // Even a flat grey JPEG takes a byte per ~100 pixels (a bit or two per 8 × 8 block):
+    // one declaring far more pixels than its bytes can hold is cut short or damaged, and
+    // decoding it would only fill seconds of work with made-up pixels.
+    let pixels = u64::from(width) * u64::from(height);
+    if bytes.starts_with(&[0xFF, 0xD8]) && pixels > MAX_JPEG_PIXELS_PER_BYTE * bytes.len() as u64 {
+        return Err(unreadable(format!(
+            "{width} × {height} pixels in only {} bytes: a JPEG needs at least one byte per \
+             {MAX_JPEG_PIXELS_PER_BYTE} pixels, so the file is damaged or cut short",
+            bytes.len()
         )));
     }
     let mut limits = image::Limits::default();

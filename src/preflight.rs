@@ -16,7 +16,6 @@ use std::path::{Path, PathBuf};
 use crate::camera::closest_point_to_rays;
 use crate::capture::{Capture, MAX_IMAGE_PIXELS};
 
-
 /// At most this many problems of one kind are listed per camera; the rest are counted.
 const LISTED_PER_CAMERA: usize = 3;
 

@@ -75,3 +75,25 @@ fn jpeg_declaring_a_huge_image_is_refused() {
         assert!(!e.to_string().contains("8192 × 8192"), "{e}");
     }
 }
+
+/// A 497-byte JPEG declaring 65521 × 244 pixels (16 megapixels, within the size limit)
+/// took 12 s to decode under the fuzzer: the decoder fills in every missing block. A JPEG
+/// cannot hold that many pixels in so few bytes, so it is refused before decoding.
+#[test]
+fn jpeg_declaring_more_pixels_than_its_bytes_can_hold_is_refused() {
+    use softcap::capture::decode_image;
+    let bytes = jpeg_declaring(65521, 244, image::ExtendedColorType::L8);
+    assert!(bytes.len() < 1000);
+    let message = decode_image(&bytes, Path::new("thin.jpg"))
+        .unwrap_err()
+        .to_string();
+    assert!(
+        message.contains("thin.jpg") && message.contains("damaged or cut short"),
+        "{message}"
+    );
+    // A real image passes.
+    let img = image::RgbImage::from_fn(640, 400, |x, y| image::Rgb([x as u8, y as u8, 7]));
+    let mut real = std::io::Cursor::new(Vec::new());
+    img.write_to(&mut real, image::ImageFormat::Jpeg).unwrap();
+    decode_image(&real.into_inner(), Path::new("real.jpg")).unwrap();
+}

@@ -160,10 +160,7 @@ fn cli_disparity_and_stereo() {
         .unwrap();
     assert!(!bad.status.success());
     let msg = String::from_utf8_lossy(&bad.stderr);
-    assert!(
-        msg.contains("im4.png") && msg.contains("(384, 288)"),
-        "{msg}"
-    );
+    assert!(msg.contains("im4.png") && msg.contains("384×288"), "{msg}");
 
     let ply = out.join("cloud.ply");
     let run = Command::new(exe)
