@@ -14,7 +14,7 @@ use softcap::contour::iou;
 use softcap::field::PosedModel;
 use softcap::io::result::read_result;
 use softcap::render::model_silhouettes;
-use softcap::synthetic::scene::{HEIGHT, Scene, WIDTH};
+use softcap::synthetic::scene::Scene;
 
 use super::capture::CaptureArgs;
 
@@ -65,8 +65,8 @@ pub fn run(args: DemoArgs) -> anyhow::Result<()> {
         args.frames,
         scene.fps,
         scene.cameras.len(),
-        WIDTH,
-        HEIGHT,
+        scene.width,
+        scene.height,
         scene.holdout.len(),
         capture_dir.display()
     );

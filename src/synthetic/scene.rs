@@ -13,7 +13,8 @@
 //! * the room is a floor (z = 0, tiled and textured) inside a cylindrical textured wall;
 //! * the cameras are the paper's trinocular rig, 640 × 400 pixels, 2.6 m in front of the
 //!   body (baselines 0.4 m, parallel optical axes), plus two cameras to the side and
-//!   behind that the fit never sees (`gt/holdout/`).
+//!   behind that the fit never sees (`gt/holdout/`). [`Scene::with_image_size`] renders
+//!   the same views at another size.
 //!
 //! Images are shaded with a fixed light (Lambert plus ambient) and a little pixel noise,
 //! written as PNG; the masks are exact. The rasteriser is [`crate::render`]'s, with
@@ -52,10 +53,11 @@ pub enum SceneError {
     Scene(String),
 }
 
-/// Image size of every camera of the demo rig (pixels), as in the paper.
+/// Image size of every camera of the demo rig (pixels), as in the paper; the default of
+/// [`Scene::width`] and [`Scene::height`].
 pub const WIDTH: u32 = 640;
 pub const HEIGHT: u32 = 400;
-/// Focal length of the demo rig (pixels).
+/// Focal length of the demo rig at [`WIDTH`] × [`HEIGHT`] (pixels).
 const FOCAL: f64 = 420.0;
 /// Radius of the room's wall around the body (metres).
 const WALL_RADIUS: f64 = 4.5;
@@ -78,6 +80,10 @@ pub struct Scene {
     /// The cameras of the capture (fitted) and the held-out ones.
     pub cameras: Vec<NamedCamera>,
     pub holdout: Vec<NamedCamera>,
+    /// Image size of every camera (pixels): [`WIDTH`] × [`HEIGHT`] unless
+    /// [`Scene::with_image_size`] changed it.
+    pub width: u32,
+    pub height: u32,
     /// Seed of the texture and pixel noise.
     pub seed: u64,
 }
@@ -298,8 +304,32 @@ impl Scene {
             fps,
             cameras,
             holdout,
+            width: WIDTH,
+            height: HEIGHT,
             seed,
         })
+    }
+
+    /// The same scene rendered at `width × height` pixels with the same field of view:
+    /// every camera keeps its pose, its focal length is scaled by `width / WIDTH`
+    /// (horizontally the same view; vertically too when `height / width` is the demo's
+    /// 400 / 640) and its principal point is moved to the new image's centre. Errors for
+    /// an image under 16 pixels either way.
+    pub fn with_image_size(mut self, width: u32, height: u32) -> Result<Scene, SceneError> {
+        if width < 16 || height < 16 {
+            return Err(SceneError::Scene(format!(
+                "{width} × {height} pixels: images need at least 16 pixels either way"
+            )));
+        }
+        let focal = FOCAL * width as f64 / WIDTH as f64;
+        let (cx, cy) = ((width as f64 - 1.0) / 2.0, (height as f64 - 1.0) / 2.0);
+        for named in self.cameras.iter_mut().chain(&mut self.holdout) {
+            let c = &named.camera;
+            named.camera = Camera::pinhole(focal, cx, cy, *c.rotation(), *c.translation())?;
+        }
+        self.width = width;
+        self.height = height;
+        Ok(self)
     }
 
     /// Frame names, as written (`000000`, …).
@@ -334,7 +364,7 @@ impl Scene {
             .cameras
             .iter()
             .chain(&self.holdout)
-            .map(|c| room_colours(&c.camera, self.seed))
+            .map(|c| room_colours(&c.camera, self.width, self.height, self.seed))
             .collect();
         let names = self.frame_names();
         let done = std::sync::atomic::AtomicUsize::new(0);
@@ -350,7 +380,8 @@ impl Scene {
                     } else {
                         holdout_dir.clone()
                     };
-                    let (image, mask) = body.render(&cam.camera, &room[k], &mut rng);
+                    let (image, mask) =
+                        body.render(&cam.camera, self.width, self.height, &room[k], &mut rng);
                     let file = format!("{name}.png");
                     write_png(&root.join("images").join(&cam.name).join(&file), &image)?;
                     write_png(&root.join("masks").join(&cam.name).join(&file), &mask)?;
@@ -452,15 +483,17 @@ impl TexturedBody {
         }
     }
 
-    /// The image (body over `room`, the empty room's colours of this camera) and the
-    /// body's mask.
+    /// The `width × height` image (body over `room`, the empty room's colours of this
+    /// camera) and the body's mask.
     fn render(
         &self,
         camera: &Camera,
+        width: u32,
+        height: u32,
         room: &[[f32; 3]],
         rng: &mut StdRng,
     ) -> (RgbImage, GrayImage) {
-        let (w, h) = (WIDTH as usize, HEIGHT as usize);
+        let (w, h) = (width as usize, height as usize);
         let n = self.mesh.vertices.len();
         let mut pixel = Vec::with_capacity(n);
         let mut depth = Vec::with_capacity(n);
@@ -481,7 +514,7 @@ impl TexturedBody {
             let inv_z = tri.map(|i| 1.0 / depth[i as usize]);
             let corners = [(a, inv_z[0]), (b, inv_z[1]), (c, inv_z[2])]
                 .map(|(p, iz)| Vector3::new(p.x, p.y, iz));
-            crate::render::scan_triangle(corners, 0..WIDTH, HEIGHT, 0.0, |px, py, iz, l| {
+            crate::render::scan_triangle(corners, 0..width, height, 0.0, |px, py, iz, l| {
                 let k = py as usize * w + px as usize;
                 if iz > nearest[k] {
                     nearest[k] = iz;
@@ -491,8 +524,8 @@ impl TexturedBody {
         }
         let light = Vector3::new(0.3, -0.6, 0.75).normalize();
         let noise = Normal::new(0.0, PIXEL_NOISE).ok();
-        let mut image = RgbImage::new(WIDTH, HEIGHT);
-        let mut mask = GrayImage::new(WIDTH, HEIGHT);
+        let mut image = RgbImage::new(width, height);
+        let mut mask = GrayImage::new(width, height);
         let eye = camera.centre();
         for k in 0..w * h {
             let colour = match hit[k] {
@@ -545,11 +578,11 @@ fn srgb(c: f64) -> f64 {
     }
 }
 
-/// The empty room seen by `camera` (linear RGB per pixel, row-major): the floor z = 0 in
-/// 0.5 m tiles of varying brightness with fine noise, and the wall, a cylinder of
-/// radius [`WALL_RADIUS`] about the z axis, with coarser noise.
-fn room_colours(camera: &Camera, seed: u64) -> Vec<[f32; 3]> {
-    let (w, h) = (WIDTH as usize, HEIGHT as usize);
+/// The empty room seen by `camera` in a `width × height` image (linear RGB per pixel,
+/// row-major): the floor z = 0 in 0.5 m tiles of varying brightness with fine noise, and
+/// the wall, a cylinder of radius [`WALL_RADIUS`] about the z axis, with coarser noise.
+fn room_colours(camera: &Camera, width: u32, height: u32, seed: u64) -> Vec<[f32; 3]> {
+    let (w, h) = (width as usize, height as usize);
     let light: Vector3<f64> = Vector3::new(0.3, -0.6, 0.75).normalize();
     (0..w * h)
         .into_par_iter()
@@ -675,8 +708,8 @@ mod tests {
         let posed = PosedModel::new(&scene.model, &scene.poses[0], &scene.shape);
         let body = TexturedBody::new(&posed);
         let cam = &scene.cameras[0].camera;
-        let room = room_colours(cam, 5);
-        let (image, mask) = body.render(cam, &room, &mut StdRng::seed_from_u64(1));
+        let room = room_colours(cam, WIDTH, HEIGHT, 5);
+        let (image, mask) = body.render(cam, WIDTH, HEIGHT, &room, &mut StdRng::seed_from_u64(1));
         let silhouette = crate::render::model_silhouettes(&posed, &[(cam, WIDTH, HEIGHT)], 0.008);
         let iou = crate::contour::iou(&mask, &silhouette[0]);
         assert!(iou > 0.97, "mask against the model's silhouette: IoU {iou}");
