@@ -316,6 +316,10 @@ fn prepare_output(args: &CaptureArgs) -> anyhow::Result<()> {
             out.display(),
             earlier.join(", ")
         );
+        if args.check {
+            // Checking only: nothing is removed or made.
+            return Ok(());
+        }
         for f in earlier {
             let path = out.join(f);
             let removed = if path.is_dir() {
@@ -325,6 +329,9 @@ fn prepare_output(args: &CaptureArgs) -> anyhow::Result<()> {
             };
             removed.with_context(|| format!("removing the earlier run's {}", path.display()))?;
         }
+    }
+    if args.check {
+        return Ok(());
     }
     // Made now, so an output folder that cannot be written is found before the work.
     std::fs::create_dir_all(out)
@@ -515,10 +522,11 @@ pub fn run(args: CaptureArgs) -> anyhow::Result<()> {
     if let Some(path) = clicks {
         softcap::pipeline::read_clicks(&path, &capture, &model)?;
     }
+    prepare_output(&args)?;
     if args.check {
         let frames = options.max_frames.unwrap_or(capture.frames().len());
         println!(
-            "{}: {} cameras, {frames} frames{}: every image readable and complete, one size per camera{}; the options are valid",
+            "{}: {} cameras, {frames} frames{}: every image readable and complete, one size per camera{}; the options and the output folder are valid",
             args.capture.display(),
             capture.calibration().len(),
             if capture.has_masks() {
@@ -534,7 +542,6 @@ pub fn run(args: CaptureArgs) -> anyhow::Result<()> {
         );
         return Ok(());
     }
-    prepare_output(&args)?;
     let info = RunInfo {
         fps,
         fps_from: fps_from.into(),
