@@ -4,8 +4,12 @@
 //! `SOFTCAP_BLESS=1 cargo test --release --test bad_inputs` rewrites it after a message
 //! changed on purpose; without it, any difference fails the test.
 
+mod common;
+
 use std::path::{Path, PathBuf};
 use std::process::Command;
+
+use common::copy_capture;
 
 /// One row: what is wrong, the command (run in the row's folder), and its exit status.
 struct Row {
@@ -13,47 +17,6 @@ struct Row {
     args: &'static [&'static str],
     setup: fn(&Path),
     exit: i32,
-}
-
-fn shared(path: &str) -> PathBuf {
-    let p = PathBuf::from(env!("CARGO_MANIFEST_DIR"))
-        .join("../shared/data")
-        .join(path);
-    assert!(
-        p.exists(),
-        "{} is missing: the tests read the shared data beside the checkout",
-        p.display()
-    );
-    p
-}
-
-/// Copies the calibration and the first `frames` frames (images and masks) of a shared
-/// capture into `dir/cap`.
-fn copy_capture(from: &str, dir: &Path, frames: usize) {
-    let src = shared(from);
-    let dst = dir.join("cap");
-    std::fs::create_dir_all(&dst).unwrap();
-    for f in ["intri.yml", "extri.yml"] {
-        std::fs::copy(src.join(f), dst.join(f)).unwrap();
-    }
-    for sub in ["images", "masks"] {
-        let Ok(cams) = std::fs::read_dir(src.join(sub)) else {
-            continue;
-        };
-        for cam in cams {
-            let cam = cam.unwrap().path();
-            let mut files: Vec<PathBuf> = std::fs::read_dir(&cam)
-                .unwrap()
-                .map(|e| e.unwrap().path())
-                .collect();
-            files.sort();
-            let to = dst.join(sub).join(cam.file_name().unwrap());
-            std::fs::create_dir_all(&to).unwrap();
-            for f in files.iter().take(frames) {
-                std::fs::copy(f, to.join(f.file_name().unwrap())).unwrap();
-            }
-        }
-    }
 }
 
 /// Two frames of the trinocular CesiumMan capture, masks included.

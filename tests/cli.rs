@@ -1,6 +1,8 @@
 //! The command line on the shipped models: outputs exist and are what they claim; bad
 //! input fails with a message naming the file, never a panic.
 
+mod common;
+
 use std::path::PathBuf;
 use std::process::Command;
 
@@ -184,15 +186,7 @@ fn fit_command_fits_and_reports_failures() {
 }
 
 fn shared(path: &str) -> String {
-    let p = PathBuf::from(env!("CARGO_MANIFEST_DIR"))
-        .join("../shared/data")
-        .join(path);
-    assert!(
-        p.exists(),
-        "{} is missing: the tests read the shared data beside the checkout",
-        p.display()
-    );
-    p.to_string_lossy().into_owned()
+    common::shared(path).to_string_lossy().into_owned()
 }
 
 /// Runs `softcap capture ARGS -o OUT`, which must succeed, and returns its standard

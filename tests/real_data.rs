@@ -4,7 +4,7 @@
 //! driver as `softcap capture`. Full figures: `cargo run --release --example fit_meshes`
 //! (BENCHMARKS.md).
 
-use std::path::PathBuf;
+mod common;
 
 use rand::{SeedableRng, rngs::StdRng};
 use softcap::field::PosedModel;
@@ -17,17 +17,7 @@ use softcap::pipeline::{CaptureOptions, ObservedSequence, reconstruct_sequence};
 use softcap::pose::{SHAPE_MAX, SHAPE_MIN};
 use softcap::skeleton::Axis;
 
-fn shared(path: &str) -> PathBuf {
-    let p = PathBuf::from(env!("CARGO_MANIFEST_DIR"))
-        .join("../shared/data")
-        .join(path);
-    assert!(
-        p.exists(),
-        "{} is missing: the tests read the shared data beside the checkout",
-        p.display()
-    );
-    p
-}
+use common::shared;
 
 fn mean(v: &[f64]) -> f64 {
     v.iter().sum::<f64>() / v.len().max(1) as f64

@@ -3,6 +3,8 @@
 //! stopped by SIGTERM exits with status 130 and says what it saved; the same run on
 //! another number of threads agrees within 1e-9; no number is NaN.
 
+mod common;
+
 use std::path::{Path, PathBuf};
 use std::process::{Command, Stdio};
 use std::time::{Duration, Instant};
@@ -29,28 +31,7 @@ fn run(dir: &Path, args: &[&str]) {
 
 /// Four frames of the trinocular CesiumMan capture, masks included, into `dir/cap`.
 fn capture(dir: &Path) {
-    let src = PathBuf::from(env!("CARGO_MANIFEST_DIR"))
-        .join("../shared/data/rendered/cesiumman_walk_trinocular");
-    assert!(src.exists(), "{} is missing", src.display());
-    let dst = dir.join("cap");
-    std::fs::create_dir_all(&dst).unwrap();
-    for f in ["intri.yml", "extri.yml"] {
-        std::fs::copy(src.join(f), dst.join(f)).unwrap();
-    }
-    for sub in ["images", "masks"] {
-        for cam in ["01", "02", "03"] {
-            let to = dst.join(sub).join(cam);
-            std::fs::create_dir_all(&to).unwrap();
-            let mut files: Vec<PathBuf> = std::fs::read_dir(src.join(sub).join(cam))
-                .unwrap()
-                .map(|e| e.unwrap().path())
-                .collect();
-            files.sort();
-            for f in files.iter().take(4) {
-                std::fs::copy(f, to.join(f.file_name().unwrap())).unwrap();
-            }
-        }
-    }
+    common::copy_capture("rendered/cesiumman_walk_trinocular", dir, 4);
 }
 
 /// result.json without what may differ between runs: timings and the command line.
@@ -220,9 +201,7 @@ fn a_run_resumed_in_the_middle_of_tracking_ends_as_the_uninterrupted_run() {
     use softcap::pipeline::{Checkpoint, FrameState};
     use softcap::{CaptureOptions, Progress, capture::Capture, model::Model, reconstruct};
 
-    let path = PathBuf::from(env!("CARGO_MANIFEST_DIR"))
-        .join("../shared/data/rendered/cesiumman_walk_trinocular");
-    let capture = Capture::open(&path).unwrap();
+    let capture = Capture::open(&common::shared("rendered/cesiumman_walk_trinocular")).unwrap();
     let model = Model::human().with_up(softcap::skeleton::Axis::Z);
     let options = CaptureOptions {
         max_frames: Some(14),

@@ -396,7 +396,6 @@ struct Partial {
     cameras: Vec<String>,
     info: RunInfo,
     checkpoint: Option<Checkpoint>,
-    tracked: Vec<Option<(String, Pose)>>,
     /// Frames were tracked since the last save.
     dirty: bool,
 }
@@ -414,7 +413,12 @@ impl Partial {
         let Some(checkpoint) = &self.checkpoint else {
             return Ok(());
         };
-        let done: Vec<(String, Pose)> = self.tracked.iter().flatten().cloned().collect();
+        let done: Vec<(String, Pose)> = checkpoint
+            .tracked
+            .iter()
+            .zip(&checkpoint.frames)
+            .filter_map(|(t, name)| Some((name.clone(), t.as_ref()?.pose())))
+            .collect();
         let file = ResultFile::unfinished(
             &self.model,
             &self.cameras,
@@ -552,21 +556,12 @@ pub fn run(args: CaptureArgs) -> anyhow::Result<()> {
         options.resume = Some(checkpoint_to_resume(&args, &info.run)?);
     }
     let quiet = args.quiet;
-    let frames = options.max_frames.unwrap_or(capture.frames().len());
     let partial = Arc::new(Mutex::new(Partial {
         dir: args.output.clone(),
         model: model.clone(),
         cameras: capture.calibration().names(),
         info: info.clone(),
         checkpoint: options.resume.clone(),
-        // A resumed run's frames are in its partial result from the start.
-        tracked: (0..frames)
-            .map(|i| {
-                let c = options.resume.as_ref()?;
-                let state = c.tracked.get(i)?.as_ref()?;
-                Some((c.frames.get(i)?.clone(), state.pose()))
-            })
-            .collect(),
         dirty: false,
     }));
     let phase = Arc::new(AtomicU8::new(RUNNING));
@@ -611,15 +606,10 @@ pub fn run(args: CaptureArgs) -> anyhow::Result<()> {
         }
         Progress::Tracked {
             index,
-            frame,
-            pose,
             state: tracked,
             ..
         } => {
             let mut state = lock();
-            if let Some(slot) = state.tracked.get_mut(index) {
-                *slot = Some((frame.to_string(), pose.clone()));
-            }
             if let Some(slot) = state
                 .checkpoint
                 .as_mut()

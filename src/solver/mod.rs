@@ -429,18 +429,16 @@ mod tests {
         }
     }
 
+    /// `solve` over both parameters, without bounds.
+    fn solve_free<P: Problem>(problem: &mut P, p: &mut [f64; 2], options: &LmOptions) -> Report {
+        let (lo, hi) = ([f64::NEG_INFINITY; 2], [f64::INFINITY; 2]);
+        solve(problem, p, &[0, 1], &lo, &hi, options)
+    }
+
     #[test]
     fn finds_the_rosenbrock_minimum() {
         let mut p = [-1.2, 1.0];
-        let inf = [f64::NEG_INFINITY, f64::INFINITY];
-        let report = solve(
-            &mut Rosenbrock,
-            &mut p,
-            &[0, 1],
-            &[inf[0]; 2],
-            &[inf[1]; 2],
-            &LmOptions::default(),
-        );
+        let report = solve_free(&mut Rosenbrock, &mut p, &LmOptions::default());
         assert!(report.termination.converged(), "{report:?}");
         assert!(
             (p[0] - 1.0).abs() < 1e-6 && (p[1] - 1.0).abs() < 1e-6,
@@ -469,13 +467,9 @@ mod tests {
     #[test]
     fn never_steps_into_a_region_where_the_cost_is_not_a_number() {
         let mut p = [-1.2, 1.0];
-        let inf = [f64::NEG_INFINITY, f64::INFINITY];
-        let report = solve(
+        let report = solve_free(
             &mut Undefined,
             &mut p,
-            &[0, 1],
-            &[inf[0]; 2],
-            &[inf[1]; 2],
             &LmOptions {
                 max_iterations: 200,
                 ..LmOptions::default()
@@ -489,15 +483,7 @@ mod tests {
     #[test]
     fn a_start_where_the_cost_is_not_a_number_is_reported_and_left_as_it_is() {
         let mut p = [0.8, 1.0];
-        let inf = [f64::NEG_INFINITY, f64::INFINITY];
-        let report = solve(
-            &mut Undefined,
-            &mut p,
-            &[0, 1],
-            &[inf[0]; 2],
-            &[inf[1]; 2],
-            &LmOptions::default(),
-        );
+        let report = solve_free(&mut Undefined, &mut p, &LmOptions::default());
         assert_eq!(report.termination, Termination::NonFinite);
         assert_eq!(p, [0.8, 1.0]);
     }
