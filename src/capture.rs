@@ -32,6 +32,40 @@ pub const DEFAULT_FPS: f64 = 30.0;
 struct CaptureInfo {
     /// Frames per second.
     fps: Option<f64>,
+    /// Where a 2-D detector's keypoints are and how they are laid out.
+    keypoints: Option<KeypointInfo>,
+}
+
+/// `capture.json`'s `"keypoints"`: `{"folder": "pose", "layout": "body_25b", "map": "my_map.toml"}`.
+#[derive(Debug, Clone, Default, serde::Deserialize)]
+#[serde(deny_unknown_fields)]
+struct KeypointInfo {
+    /// The folder holding `<camera>_json/` folders, relative to the capture.
+    folder: Option<String>,
+    /// The detector layout (`body_25b`, `body_25`, or a layout of `map`).
+    layout: Option<String>,
+    /// A keypoint-map file of the user's, relative to the capture.
+    map: Option<String>,
+}
+
+/// One view's keypoint files (OpenPose JSON, one per frame).
+#[derive(Debug, Clone, PartialEq)]
+pub struct KeypointFiles {
+    /// The view's folder (`<capture>/pose/cam01_json`).
+    pub folder: PathBuf,
+    /// Per frame of the capture, its file; `None` where the detector wrote none.
+    pub files: Vec<Option<PathBuf>>,
+}
+
+/// A capture's 2-D keypoints: the folder found (or named in `capture.json`), each
+/// view's files (`None` for a view without a folder), and what `capture.json` states
+/// about their layout.
+#[derive(Debug, Clone, PartialEq)]
+pub struct KeypointSource {
+    pub folder: PathBuf,
+    pub views: Vec<Option<KeypointFiles>>,
+    pub layout: Option<String>,
+    pub map: Option<PathBuf>,
 }
 
 /// A capture directory could not be read; every variant names the file or folder.
@@ -98,6 +132,7 @@ pub struct Capture {
     has_masks: bool,
     /// Frames per second, when `capture.json` states it.
     fps: Option<f64>,
+    keypoints: Option<KeypointSource>,
 }
 
 /// The images of one frame, one per camera in calibration order.
@@ -189,6 +224,183 @@ pub fn decode_image(bytes: &[u8], path: &Path) -> Result<image::DynamicImage, Ca
 }
 
 /// Reads `capture.json` when it exists.
+/// A camera name reduced to what names of the same camera share across files:
+/// lowercase letters and digits, each run of digits without leading zeros (`cam_01`,
+/// `Cam1` and `cam01` are one camera).
+pub fn camera_key(name: &str) -> String {
+    let mut out = String::new();
+    let mut digits = String::new();
+    let flush = |digits: &mut String, out: &mut String| {
+        if !digits.is_empty() {
+            let trimmed = digits.trim_start_matches('0');
+            out.push_str(if trimmed.is_empty() { "0" } else { trimmed });
+            digits.clear();
+        }
+    };
+    for c in name.chars() {
+        if c.is_ascii_digit() {
+            digits.push(c);
+        } else if c.is_alphanumeric() {
+            flush(&mut digits, &mut out);
+            out.extend(c.to_lowercase());
+        }
+    }
+    flush(&mut digits, &mut out);
+    out
+}
+
+/// The keypoint folder of a capture: the one `capture.json` names, else the capture
+/// itself or the one of its sub-folders that holds `<camera>_json/` folders.
+fn find_keypoints(
+    root: &Path,
+    info: Option<&KeypointInfo>,
+    calibration: &Calibration,
+    frames: &[String],
+) -> Result<Option<KeypointSource>, CaptureError> {
+    let info_path = root.join("capture.json");
+    let views_in = |dir: &Path| -> Result<Vec<Option<PathBuf>>, CaptureError> {
+        let mut views = vec![None; calibration.len()];
+        let Ok(entries) = std::fs::read_dir(dir) else {
+            return Ok(views);
+        };
+        let mut subdirs: Vec<PathBuf> = entries
+            .flatten()
+            .map(|e| e.path())
+            .filter(|p| p.is_dir())
+            .collect();
+        subdirs.sort();
+        for sub in subdirs {
+            let Some(name) = sub.file_name().and_then(|n| n.to_str()) else {
+                continue;
+            };
+            let Some(camera) = name.strip_suffix("_json") else {
+                continue;
+            };
+            let key = camera_key(camera);
+            let matching: Vec<usize> = (0..calibration.len())
+                .filter(|&i| camera_key(calibration.name(i)) == key)
+                .collect();
+            if let [i] = matching[..] {
+                if let Some(other) = &views[i] {
+                    return Err(CaptureError::Info {
+                        path: sub.clone(),
+                        message: format!(
+                            "a second keypoint folder for camera `{}` (also {})",
+                            calibration.name(i),
+                            PathBuf::from(other).display()
+                        ),
+                    });
+                }
+                views[i] = Some(sub);
+            }
+        }
+        Ok(views)
+    };
+    let (folder, views) = match info.and_then(|k| k.folder.as_ref()) {
+        Some(f) => {
+            let folder = root.join(f);
+            if !folder.is_dir() {
+                return Err(CaptureError::Info {
+                    path: info_path,
+                    message: format!(
+                        "keypoints.folder `{f}`: no such folder in the capture"
+                    ),
+                });
+            }
+            let views = views_in(&folder)?;
+            if views.iter().all(Option::is_none) {
+                return Err(CaptureError::Info {
+                    path: folder,
+                    message: format!(
+                        "no <camera>_json folder for any camera ({}) here",
+                        calibration.names().join(", ")
+                    ),
+                });
+            }
+            (folder, views)
+        }
+        None => {
+            let mut candidates = vec![root.to_path_buf()];
+            if let Ok(entries) = std::fs::read_dir(root) {
+                let mut subs: Vec<PathBuf> = entries
+                    .flatten()
+                    .map(|e| e.path())
+                    .filter(|p| p.is_dir())
+                    .collect();
+                subs.sort();
+                candidates.extend(subs);
+            }
+            let mut found = Vec::new();
+            for c in candidates {
+                let views = views_in(&c)?;
+                if views.iter().any(Option::is_some) {
+                    found.push((c, views));
+                }
+            }
+            match found.len() {
+                0 => {
+                    if info.is_some() {
+                        return Err(CaptureError::Info {
+                            path: info_path,
+                            message: "keypoints are described but no <camera>_json folder was found; name it with keypoints.folder".into(),
+                        });
+                    }
+                    return Ok(None);
+                }
+                1 => found.remove(0),
+                _ => {
+                    return Err(CaptureError::Info {
+                        path: root.to_path_buf(),
+                        message: format!(
+                            "several keypoint folders ({}); name one in capture.json: {{\"keypoints\": {{\"folder\": \"…\"}}}}",
+                            found
+                                .iter()
+                                .map(|(p, _)| p.display().to_string())
+                                .collect::<Vec<_>>()
+                                .join(", ")
+                        ),
+                    });
+                }
+            }
+        }
+    };
+    let numbers: Vec<u64> = frames
+        .iter()
+        .map(|f| {
+            crate::io::openpose::last_number(f).ok_or_else(|| CaptureError::Info {
+                path: folder.clone(),
+                message: format!(
+                    "frame `{f}` has no number, so its keypoint file cannot be found (keypoint files are matched to frames by number)"
+                ),
+            })
+        })
+        .collect::<Result<_, _>>()?;
+    let mut out = Vec::with_capacity(views.len());
+    for view in views {
+        let Some(dir) = view else {
+            out.push(None);
+            continue;
+        };
+        let listed = crate::io::openpose::list_files(&dir)?;
+        let files = numbers
+            .iter()
+            .map(|n| {
+                listed
+                    .binary_search_by_key(n, |(m, _)| *m)
+                    .ok()
+                    .map(|i| listed[i].1.clone())
+            })
+            .collect();
+        out.push(Some(KeypointFiles { folder: dir, files }));
+    }
+    Ok(Some(KeypointSource {
+        folder,
+        views: out,
+        layout: info.and_then(|k| k.layout.clone()),
+        map: info.and_then(|k| k.map.as_ref()).map(|m| root.join(m)),
+    }))
+}
+
 fn read_info(path: &Path) -> Result<CaptureInfo, CaptureError> {
     if !path.exists() {
         return Ok(CaptureInfo::default());
@@ -272,14 +484,16 @@ impl Capture {
             });
         }
         let has_masks = root.join("masks").is_dir();
-        let fps = read_info(&root.join("capture.json"))?.fps;
+        let info = read_info(&root.join("capture.json"))?;
+        let keypoints = find_keypoints(root, info.keypoints.as_ref(), &calibration, &frames)?;
         Ok(Capture {
             root: root.to_path_buf(),
             calibration,
             frames,
             files,
             has_masks,
-            fps,
+            fps: info.fps,
+            keypoints,
         })
     }
 
@@ -303,6 +517,11 @@ impl Capture {
     /// Whether the capture has a `masks/` folder.
     pub fn has_masks(&self) -> bool {
         self.has_masks
+    }
+
+    /// The capture's 2-D keypoints, when it has a keypoint folder.
+    pub fn keypoints(&self) -> Option<&KeypointSource> {
+        self.keypoints.as_ref()
     }
 
     fn frame_index(&self, frame: &str) -> Result<usize, CaptureError> {

@@ -9,6 +9,7 @@ pub mod checkpoint;
 pub mod gltf;
 pub mod joints;
 pub mod motion;
+pub mod openpose;
 pub mod outputs;
 pub mod pfm;
 pub mod ply;

@@ -20,6 +20,7 @@
 //! 5. **Scoring**: each frame's agreement with its evidence, its residuals, and whether
 //!    it is trusted ([`quality::flags`]).
 
+pub mod detections;
 pub mod evaluate;
 pub mod evidence;
 pub mod init;
@@ -64,6 +65,8 @@ pub enum PipelineError {
     Observation(#[from] crate::observation::ObservationError),
     #[error(transparent)]
     Init(#[from] InitError),
+    #[error(transparent)]
+    Detections(#[from] detections::DetectionError),
     #[error("{path}: no frames")]
     NoFrames { path: PathBuf },
     #[error(
@@ -141,6 +144,10 @@ pub struct CaptureOptions {
     /// Continue an interrupted run from its checkpoint (the initialization and the
     /// frames it tracked are not done again); the result is the uninterrupted run's.
     pub resume: Option<Checkpoint>,
+    /// The capture's 2-D keypoints (a detector's, [`detections`]): used, with these
+    /// tunables, for initialization (when there is no `init.json`) and as observations
+    /// of every frame; `None` ignores them. Default used.
+    pub keypoints: Option<detections::DetectionOptions>,
 }
 
 impl Default for CaptureOptions {
@@ -161,6 +168,7 @@ impl Default for CaptureOptions {
             trust: TrustOptions::default(),
             threads: None,
             resume: None,
+            keypoints: Some(detections::DetectionOptions::default()),
         }
     }
 }
@@ -344,6 +352,9 @@ pub fn reconstruct(
             progress(Progress::Note(warning));
         }
         let sequence = CaptureSequence::new(capture, model, options)?;
+        for note in sequence.notes() {
+            progress(Progress::Note(note.clone()));
+        }
         for note in sequence.evidence().skipped_pairs() {
             progress(Progress::Note(format!("stereo: {note}")));
         }
@@ -744,7 +755,12 @@ fn initialize(
         .map_err(PipelineError::in_frame(&names[first]))?;
     timings.stereo_s += evidence.stereo_seconds;
     timings.silhouettes_s += evidence.silhouette_seconds;
-    if let Some((c, _)) = &clicks {
+    // The frame's own keypoints (a detector's) stay its observations; clicks from a
+    // file are the initialization's only.
+    let own_keypoints = evidence.observations.keypoints.is_some();
+    if let Some((c, _)) = &clicks
+        && !own_keypoints
+    {
         evidence.observations.keypoints = Some(
             c.keypoints
                 .clone()
@@ -773,7 +789,9 @@ fn initialize(
     };
     // Clicks belong to their frame's initialization only: later fits use what the
     // images show.
-    evidence.observations.keypoints = None;
+    if !own_keypoints {
+        evidence.observations.keypoints = None;
+    }
     let init_report = InitReport {
         frame: names[first].clone(),
         clicks: clicks.as_ref().map(|(_, p)| p.clone()),

@@ -9,6 +9,7 @@ use image::GrayImage;
 use nalgebra::Point3;
 
 use super::evidence::{CaptureEvidence, FrameEvidence, PointSource, SilhouetteSource};
+use super::detections::Detections;
 use super::init::{Clicks, read_clicks};
 use super::{CaptureOptions, InitSource, PipelineError, body_size};
 use crate::camera::Camera;
@@ -60,6 +61,12 @@ pub struct CaptureSequence<'c> {
     frames: Vec<String>,
     views_cache: Vec<(usize, usize)>,
     init_source: InitSource,
+    model: &'c Model,
+    /// The detector's keypoints of the subject, when the capture has them (and they
+    /// are used).
+    detections: Option<Detections>,
+    keypoint_lambda: f64,
+    notes: Vec<String>,
 }
 
 impl<'c> CaptureSequence<'c> {
@@ -67,7 +74,7 @@ impl<'c> CaptureSequence<'c> {
     /// capture world's).
     pub fn new(
         capture: &'c Capture,
-        model: &Model,
+        model: &'c Model,
         options: &CaptureOptions,
     ) -> Result<CaptureSequence<'c>, PipelineError> {
         if options.evidence.silhouettes == SilhouetteSource::Masks
@@ -94,12 +101,42 @@ impl<'c> CaptureSequence<'c> {
         })?;
         let views_cache = capture.image_sizes(first)?;
         let body = body_size(model);
+        let mut notes = Vec::new();
+        let detections = match &options.keypoints {
+            Some(o) => Detections::from_capture(capture, model, o.clone(), &mut |n| notes.push(n))?,
+            None => None,
+        };
+        if let Some(d) = &detections {
+            let seen = (0..frames.len())
+                .filter(|&f| (0..views_cache.len()).any(|v| d.subject(f, v).is_some()))
+                .count();
+            notes.push(format!(
+                "keypoints: {} ({}), the subject seen in {seen} of {} frames",
+                d.source().display(),
+                d.map().layout,
+                frames.len()
+            ));
+        }
         Ok(CaptureSequence {
             evidence: CaptureEvidence::new(capture, body, model.up(), options.evidence.clone())?,
             frames,
             views_cache,
             init_source: options.init_source.clone(),
+            model,
+            detections,
+            keypoint_lambda: options.evidence.lambdas.keypoints,
+            notes,
         })
+    }
+
+    /// What the user should know about the capture's inputs (the keypoints found).
+    pub fn notes(&self) -> &[String] {
+        &self.notes
+    }
+
+    /// The detector's keypoints of the subject, when used.
+    pub fn detections(&self) -> Option<&Detections> {
+        self.detections.as_ref()
     }
 
     pub fn evidence(&self) -> &CaptureEvidence<'c> {
@@ -121,7 +158,14 @@ impl Sequence for CaptureSequence<'_> {
         i: usize,
         predicted: Option<&PosedModel>,
     ) -> Result<FrameEvidence, PipelineError> {
-        self.evidence.frame(&self.frames[i], predicted)
+        let mut evidence = self.evidence.frame(&self.frames[i], predicted)?;
+        if let Some(d) = &self.detections {
+            evidence.observations.keypoints = d
+                .keypoints(i, predicted, self.model)?
+                .map(|k| k.with_lambda(self.keypoint_lambda))
+                .transpose()?;
+        }
+        Ok(evidence)
     }
 
     fn views(&self, i: usize) -> Result<Views<'_>, PipelineError> {
@@ -172,7 +216,17 @@ impl Sequence for CaptureSequence<'_> {
             InitSource::Auto => {
                 let p = capture.root().join("init.json");
                 if !p.is_file() {
-                    return Ok(None);
+                    // No clicks: the detector's keypoints of the frame that shows the
+                    // most joints in three views or more.
+                    let Some(d) = &self.detections else {
+                        return Ok(None);
+                    };
+                    let Some(frame) = d.best_frame(self.frames.len()) else {
+                        return Ok(None);
+                    };
+                    return Ok(d
+                        .clicks(frame, &self.frames[frame], model)?
+                        .map(|c| (c, d.source().to_path_buf())));
                 }
                 p
             }
