@@ -29,6 +29,14 @@ pub struct EvaluateArgs {
     /// Also write the scores as JSON here.
     #[arg(long)]
     json: Option<PathBuf>,
+    /// A reference's 3-D keypoints of the same capture (a TRC file, e.g. Pose2Sim's
+    /// pose-3d/*.trc): joint centres and reprojection compared with it instead of gt/.
+    #[arg(long)]
+    reference: Option<PathBuf>,
+    /// For each world axis x, y, z, the reference file's column, optionally negated:
+    /// `Z,X,Y` for Pose2Sim's TRC of a z-up world, `X,-Z,Y` for softcap's own joints.trc.
+    #[arg(long, default_value = "X,Y,Z", allow_hyphen_values = true)]
+    reference_axes: String,
     /// Also write overlays of the fit on every capture and held-out camera here
     /// (<dir>/<camera>/<frame>.png; fitted outline green, true mask red).
     #[arg(long)]
@@ -61,6 +69,9 @@ pub fn run(args: EvaluateArgs) -> anyhow::Result<()> {
             std::path::Path::new("models/joint_maps.toml"),
         )?,
     };
+    if let Some(reference) = &args.reference {
+        return compare_reference(&args, reference, &capture, &model, &frames, &shape, &maps);
+    }
     let e = evaluate(&capture, &model, &frames, &shape, &maps)?;
     let views = |names: &[String], v: &[f64]| {
         names
@@ -113,6 +124,71 @@ pub fn run(args: EvaluateArgs) -> anyhow::Result<()> {
     }
     if let Some(path) = &args.json {
         let text = serde_json::to_string_pretty(&e)?;
+        softcap::io::write_atomic(path, |w| w.write_all(text.as_bytes()))?;
+    }
+    Ok(())
+}
+
+/// `--reference`: agreement with another system's 3-D keypoints.
+fn compare_reference(
+    args: &EvaluateArgs,
+    reference: &std::path::Path,
+    capture: &Capture,
+    model: &softcap::model::Model,
+    frames: &[(String, softcap::pose::Pose)],
+    shape: &softcap::pose::Shape,
+    maps: &std::collections::BTreeMap<String, softcap::pipeline::evaluate::JointMap>,
+) -> anyhow::Result<()> {
+    use softcap::pipeline::detections::{DetectionOptions, Detections};
+    use softcap::pipeline::reference::{Axes, compare, read_trc};
+    let axes: Axes = args
+        .reference_axes
+        .parse()
+        .map_err(|e| anyhow::anyhow!("--reference-axes {e}"))?;
+    let markers = read_trc(reference)?;
+    let detections =
+        Detections::from_capture(capture, model, DetectionOptions::default(), &mut |n| {
+            eprintln!("  note: {n}")
+        })?;
+    let a = compare(
+        reference,
+        &markers,
+        axes,
+        model,
+        frames,
+        shape,
+        maps,
+        detections.as_ref(),
+    )?;
+    println!(
+        "{} frames against {} (map `{}`)",
+        a.frames,
+        reference.display(),
+        a.joint_map
+    );
+    println!(
+        "joint centres: mean {:.1} mm, max {:.1} mm over {} joints",
+        a.mean_mm,
+        a.max_mm,
+        a.joints.len()
+    );
+    for j in &a.joints {
+        println!(
+            "  {:<12} {:<10} mean {:6.1} mm  max {:6.1} mm",
+            j.joint, j.marker, j.mean_mm, j.max_mm
+        );
+    }
+    match (a.model_px, a.reference_px) {
+        (Some((m, n)), Some((r, _))) => println!(
+            "reprojection to the detector's keypoints ({n}): model joints {m:.1} px, reference markers {r:.1} px"
+        ),
+        (Some((m, n)), None) => {
+            println!("reprojection to the detector's keypoints ({n}): model joints {m:.1} px")
+        }
+        _ => println!("reprojection: not measured (the capture has no keypoints)"),
+    }
+    if let Some(path) = &args.json {
+        let text = serde_json::to_string_pretty(&a)?;
         softcap::io::write_atomic(path, |w| w.write_all(text.as_bytes()))?;
     }
     Ok(())

@@ -808,12 +808,22 @@ impl Detections {
     /// Mean distance (pixels) from the model joints of `posed`, projected, to the
     /// subject's mapped confident keypoints of `frame`, over every view; with the count.
     pub fn reprojection_px(&self, frame: usize, posed: &PosedModel) -> Option<(f64, usize)> {
+        self.reprojection_of(frame, &|j| Some(posed.joint_position(j)))
+    }
+
+    /// The same for any 3-D position of each model joint (`None` where there is none):
+    /// mirror pairs are assigned the way nearer to the positions.
+    pub fn reprojection_of(
+        &self,
+        frame: usize,
+        joint: &dyn Fn(usize) -> Option<Point3<f64>>,
+    ) -> Option<(f64, usize)> {
         let views = self.subject.get(frame)?;
         let (mut sum, mut n) = (0.0, 0usize);
         for (v, person) in views.iter().enumerate() {
             let Some(person) = person else { continue };
             let reference: Vec<Option<Point2<f64>>> = (0..self.map.keypoints.len())
-                .map(|k| self.cameras[v].project(&posed.joint_position(self.map.joint_of(k)?)))
+                .map(|k| self.cameras[v].project(&joint(self.map.joint_of(k)?)?))
                 .collect();
             let person = self.unswapped(person, &reference);
             for &(k, _) in &self.map.joints {

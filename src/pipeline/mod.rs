@@ -25,6 +25,7 @@ pub mod evaluate;
 pub mod evidence;
 pub mod init;
 pub mod quality;
+pub mod reference;
 pub mod resume;
 mod sequence;
 
