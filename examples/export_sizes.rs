@@ -53,6 +53,7 @@ fn main() -> anyhow::Result<()> {
                     iou: vec![Some(0.9); 3],
                     point_masks: false,
                     inliers: Some(0.95),
+                    keypoints: None,
                 },
                 residual_rms: BTreeMap::from([
                     ("points".into(), 0.05),

@@ -134,6 +134,10 @@ pub struct ResultFrame {
     pub iou: Vec<Option<f64>>,
     pub iou_from: String,
     pub inliers: Option<f64>,
+    /// Mean distance of the detector's keypoints to the projected joints, as a fraction
+    /// of the image height (captures with keypoints).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub keypoint_error: Option<f64>,
     pub residual_rms: BTreeMap<String, f64>,
     pub iterations: usize,
     pub reinitialized: bool,
@@ -171,6 +175,7 @@ impl ResultFile {
                 }
                 .into(),
                 inliers: f.agreement.inliers,
+                keypoint_error: f.agreement.keypoints,
                 residual_rms: f.residual_rms.clone(),
                 iterations: f.tracking_iterations,
                 reinitialized: f.reinitialized,
@@ -254,6 +259,7 @@ impl ResultFile {
                     iou: Vec::new(),
                     iou_from: String::new(),
                     inliers: None,
+                    keypoint_error: None,
                     residual_rms: BTreeMap::new(),
                     iterations: 0,
                     reinitialized: false,

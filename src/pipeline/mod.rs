@@ -665,6 +665,7 @@ pub fn reconstruct_sequence(
             w.evidence.observations.points.as_ref(),
             options.trust.inlier_distance,
         )
+        .with_keypoints(w.evidence.observations.keypoints.as_ref())
         .with_voxel(quality::SCORING_VOXEL);
         let agreement = judge.agreement(&posed);
         let mut flags = quality::flags(&agreement, &cameras, &options.trust);
@@ -775,6 +776,11 @@ fn initialize(
             masks,
             evidence.observations.points.as_ref(),
             options.trust.inlier_distance,
+        )
+        .with_keypoints(
+            own_keypoints
+                .then_some(evidence.observations.keypoints.as_ref())
+                .flatten(),
         );
         let frame = init::InitFrame {
             name: &names[first],
@@ -1082,7 +1088,8 @@ impl Tracking<'_> {
             masks,
             evidence.observations.points.as_ref(),
             options.trust.inlier_distance,
-        );
+        )
+        .with_keypoints(evidence.observations.keypoints.as_ref());
         let mut agreement = judge.agreement(&PosedModel::new(model, &pose, shape));
         let dropped = reference.is_some_and(|r| agreement.score() < options.init.lost_ratio * r);
         let lost = dropped || matches!(failure, Some(FitFailure::NonFinite { .. }));

@@ -13,7 +13,7 @@ use rayon::prelude::*;
 use crate::camera::Camera;
 use crate::contour::iou;
 use crate::field::PosedModel;
-use crate::observation::{ObservationSet, PointCloud};
+use crate::observation::{Keypoints, ObservationSet, PointCloud};
 use crate::render::model_silhouettes;
 
 /// Thresholds of [`flags`].
@@ -27,7 +27,20 @@ pub struct TrustOptions {
     /// A frame is flagged when a view's silhouette IoU is below this (views with masks
     /// only). Default 0.6.
     pub min_iou: f64,
+    /// A frame is flagged when the detector's keypoints lie farther than this from the
+    /// projected model joints, on average (confidence-weighted), as a fraction of the
+    /// image height. Default 0.03 (58 px at 1920 rows).
+    #[serde(default = "default_max_keypoint_error")]
+    pub max_keypoint_error: f64,
 }
+
+fn default_max_keypoint_error() -> f64 {
+    0.03
+}
+
+/// The keypoint error (fraction of the image height) at which [`Agreement::score`]'s
+/// keypoint factor is one half.
+const KEYPOINT_SCORE_SCALE: f64 = 0.02;
 
 impl Default for TrustOptions {
     fn default() -> Self {
@@ -35,6 +48,7 @@ impl Default for TrustOptions {
             min_inliers: 0.5,
             inlier_distance: 0.02,
             min_iou: 0.6,
+            max_keypoint_error: default_max_keypoint_error(),
         }
     }
 }
@@ -56,6 +70,8 @@ pub enum Flag {
     ShapeOnBound { coefficient: String, value: f64 },
     /// Tracking lost the body here and it was found again by initialization.
     Reinitialized,
+    /// The detector's keypoints lie far from the fitted joints.
+    KeypointMismatch { error: f64, needed: f64 },
     /// The frame had no usable evidence (no points, no silhouettes).
     NoEvidence,
     /// The solver could not run (a non-finite cost).
@@ -89,6 +105,12 @@ impl std::fmt::Display for Flag {
                     "shape coefficient {coefficient} = {value:.2} is on its bound"
                 )
             }
+            Flag::KeypointMismatch { error, needed } => write!(
+                f,
+                "the keypoints lie {:.1} % of the image height from the fitted joints (at most {:.1} %)",
+                error * 100.0,
+                needed * 100.0
+            ),
             Flag::Reinitialized => write!(f, "tracking was lost and the body re-initialized"),
             Flag::NoEvidence => write!(f, "no points and no silhouettes"),
             Flag::FitFailed { reason } => write!(f, "the fit failed: {reason}"),
@@ -112,6 +134,11 @@ pub struct Agreement {
     /// Share of the frame's points within the inlier distance of the skin; `None`
     /// without points.
     pub inliers: Option<f64>,
+    /// Mean distance of the detector's keypoints to the projected model joints
+    /// (confidence-weighted), as a fraction of the image height; `None` without
+    /// keypoints.
+    #[serde(default)]
+    pub keypoints: Option<f64>,
 }
 
 impl Agreement {
@@ -122,10 +149,13 @@ impl Agreement {
     }
 
     /// One number to rank candidate fits by, higher is better: the mean silhouette IoU
-    /// (point masks without real ones) times the share of inlying points (each factor 1
-    /// when absent).
+    /// (point masks without real ones) times the share of inlying points times
+    /// `1 / (1 + (e / 0.02)²)` for a keypoint error `e` (each factor 1 when absent).
     pub fn score(&self) -> f64 {
-        self.mean_iou().unwrap_or(1.0) * self.inliers.unwrap_or(1.0)
+        let keypoints = self
+            .keypoints
+            .map_or(1.0, |e| 1.0 / (1.0 + (e / KEYPOINT_SCORE_SCALE).powi(2)));
+        self.mean_iou().unwrap_or(1.0) * self.inliers.unwrap_or(1.0) * keypoints
     }
 }
 
@@ -136,6 +166,7 @@ pub struct Judge<'a> {
     /// Whether the masks are the capture's (true) or made from the points.
     real_masks: bool,
     points: Option<&'a PointCloud>,
+    keypoints: Option<&'a Keypoints>,
     inlier_distance: f64,
     /// Judge the inliers on every this-many-th point.
     stride: usize,
@@ -176,6 +207,7 @@ impl<'a> Judge<'a> {
             masks,
             real_masks,
             points,
+            keypoints: None,
             inlier_distance,
             stride,
             voxel: RANKING_VOXEL,
@@ -185,6 +217,13 @@ impl<'a> Judge<'a> {
     /// The same judge with silhouettes meshed on a `voxel` grid (metres).
     pub fn with_voxel(mut self, voxel: f64) -> Judge<'a> {
         self.voxel = voxel;
+        self
+    }
+
+    /// The same judge also measuring the distance of a detector's `keypoints` to the
+    /// model's joints.
+    pub fn with_keypoints(mut self, keypoints: Option<&'a Keypoints>) -> Judge<'a> {
+        self.keypoints = keypoints;
         self
     }
 
@@ -273,10 +312,23 @@ impl<'a> Judge<'a> {
                 .count();
             near as f64 / judged.len().max(1) as f64
         });
+        let keypoints = self.keypoints.and_then(|set| {
+            let (mut sum, mut weights) = (0.0, 0.0);
+            for (i, k) in set.keypoints().iter().enumerate() {
+                let Some((_, _, height)) = self.views.get(k.camera) else {
+                    continue;
+                };
+                let d = set.value(posed, 2 * i).hypot(set.value(posed, 2 * i + 1));
+                sum += k.weight * d / *height as f64;
+                weights += k.weight;
+            }
+            (weights > 0.0).then(|| sum / weights)
+        });
         Agreement {
             iou,
             point_masks: !self.real_masks,
             inliers,
+            keypoints,
         }
     }
 }
@@ -324,6 +376,14 @@ pub fn flags(agreement: &Agreement, names: &[String], options: &TrustOptions) ->
                 needed: options.min_iou,
             });
         }
+    }
+    if let Some(error) = agreement.keypoints
+        && error > options.max_keypoint_error
+    {
+        out.push(Flag::KeypointMismatch {
+            error,
+            needed: options.max_keypoint_error,
+        });
     }
     out
 }

@@ -265,6 +265,7 @@ mod tests {
                     iou: vec![Some(0.9), None],
                     point_masks: false,
                     inliers: Some(2.0 / 3.0),
+                    keypoints: Some(0.125),
                 }),
                 reinitialized: true,
                 failure: Some(FailureState::from(&f)),
