@@ -173,9 +173,15 @@ fn compare_reference(
         a.joints.len()
     );
     for j in &a.joints {
+        let px = |v: Option<f64>| v.map_or("-".into(), |v| format!("{v:.1}"));
         println!(
-            "  {:<12} {:<10} mean {:6.1} mm  max {:6.1} mm",
-            j.joint, j.marker, j.mean_mm, j.max_mm
+            "  {:<12} {:<10} mean {:6.1} mm  max {:6.1} mm   reprojection {} px (reference {} px)",
+            j.joint,
+            j.marker,
+            j.mean_mm,
+            j.max_mm,
+            px(j.model_px),
+            px(j.reference_px)
         );
     }
     match (a.model_px, a.reference_px) {

@@ -808,32 +808,37 @@ impl Detections {
     /// Mean distance (pixels) from the model joints of `posed`, projected, to the
     /// subject's mapped confident keypoints of `frame`, over every view; with the count.
     pub fn reprojection_px(&self, frame: usize, posed: &PosedModel) -> Option<(f64, usize)> {
-        self.reprojection_of(frame, &|j| Some(posed.joint_position(j)))
+        let d = self.reprojection_of(frame, &|j| Some(posed.joint_position(j)));
+        let n = d.len();
+        (n > 0).then(|| (d.iter().map(|x| x.1).sum::<f64>() / n as f64, n))
     }
 
-    /// The same for any 3-D position of each model joint (`None` where there is none):
-    /// mirror pairs are assigned the way nearer to the positions.
+    /// The distance (pixels) from each mapped confident keypoint of the subject in
+    /// `frame` to the projection of any 3-D position of its model joint (`None` where
+    /// there is none), as (model joint, distance); mirror pairs are assigned the way
+    /// nearer to the positions.
     pub fn reprojection_of(
         &self,
         frame: usize,
         joint: &dyn Fn(usize) -> Option<Point3<f64>>,
-    ) -> Option<(f64, usize)> {
-        let views = self.subject.get(frame)?;
-        let (mut sum, mut n) = (0.0, 0usize);
+    ) -> Vec<(usize, f64)> {
+        let mut out = Vec::new();
+        let Some(views) = self.subject.get(frame) else {
+            return out;
+        };
         for (v, person) in views.iter().enumerate() {
             let Some(person) = person else { continue };
             let reference: Vec<Option<Point2<f64>>> = (0..self.map.keypoints.len())
                 .map(|k| self.cameras[v].project(&joint(self.map.joint_of(k)?)?))
                 .collect();
             let person = self.unswapped(person, &reference);
-            for &(k, _) in &self.map.joints {
+            for &(k, j) in &self.map.joints {
                 if let (Some(px), Some(q)) = (self.confident(&person[k]), reference[k]) {
-                    sum += (q - px).norm();
-                    n += 1;
+                    out.push((j, (q - px).norm()));
                 }
             }
         }
-        (n > 0).then(|| (sum / n as f64, n))
+        out
     }
 }
 

@@ -176,6 +176,10 @@ pub struct JointAgreement {
     pub marker: String,
     pub mean_mm: f64,
     pub max_mm: f64,
+    /// Mean pixel distance of the detector's keypoint to the projected joint, and to
+    /// the projected marker.
+    pub model_px: Option<f64>,
+    pub reference_px: Option<f64>,
 }
 
 /// Agreement of a reconstruction with a reference (module documentation).
@@ -246,7 +250,8 @@ pub fn compare(
             ))
         })?;
     let mut per_joint: Vec<Vec<f64>> = vec![Vec::new(); pairs.len()];
-    let (mut model_px, mut model_n, mut ref_px, mut ref_n) = (0.0, 0usize, 0.0, 0usize);
+    // Per model joint: (sum, count) of the model's and the reference's pixel distances.
+    let mut px: BTreeMap<usize, [(f64, usize); 2]> = BTreeMap::new();
     let mut compared = 0;
     for (index, (name, pose)) in frames.iter().enumerate() {
         let Some(row) = last_number(name)
@@ -264,17 +269,23 @@ pub fn compare(
             }
         }
         if let Some(d) = detections {
-            if let Some((px, n)) = d.reprojection_px(index, &posed) {
-                model_px += px * n as f64;
-                model_n += n;
-            }
             let positions: BTreeMap<usize, Point3<f64>> = pairs
                 .iter()
                 .filter_map(|&(m, j)| Some((j, axes.world(row[m].as_ref()?, markers.scale))))
                 .collect();
-            if let Some((px, n)) = d.reprojection_of(index, &|j| positions.get(&j).copied()) {
-                ref_px += px * n as f64;
-                ref_n += n;
+            // Only the joints both define, so that the two figures count the same keypoints.
+            let own = d.reprojection_of(index, &|j| {
+                positions
+                    .contains_key(&j)
+                    .then(|| posed.joint_position(j))
+            });
+            let other = d.reprojection_of(index, &|j| positions.get(&j).copied());
+            for (which, list) in [own, other].into_iter().enumerate() {
+                for (j, e) in list {
+                    let s = &mut px.entry(j).or_default()[which];
+                    s.0 += e;
+                    s.1 += 1;
+                }
             }
         }
     }
@@ -286,6 +297,17 @@ pub fn compare(
         )));
     }
     let all: Vec<f64> = per_joint.iter().flatten().copied().collect();
+    let pooled = |which: usize| {
+        let (sum, n) = px
+            .values()
+            .fold((0.0, 0), |a, s| (a.0 + s[which].0, a.1 + s[which].1));
+        (n > 0).then(|| (sum / n as f64, n))
+    };
+    let joint_px = |j: usize, which: usize| {
+        px.get(&j)
+            .filter(|s| s[which].1 > 0)
+            .map(|s| s[which].0 / s[which].1 as f64)
+    };
     let mean = |v: &[f64]| v.iter().sum::<f64>() / v.len().max(1) as f64;
     let max = |v: &[f64]| v.iter().copied().fold(0.0, f64::max);
     Ok(ReferenceAgreement {
@@ -302,9 +324,11 @@ pub fn compare(
                 marker: markers.names[m].clone(),
                 mean_mm: mean(d),
                 max_mm: max(d),
+                model_px: joint_px(j, 0),
+                reference_px: joint_px(j, 1),
             })
             .collect(),
-        model_px: (model_n > 0).then(|| (model_px / model_n as f64, model_n)),
-        reference_px: (ref_n > 0).then(|| (ref_px / ref_n as f64, ref_n)),
+        model_px: pooled(0),
+        reference_px: pooled(1),
     })
 }
