@@ -302,9 +302,7 @@ fn find_keypoints(
             if !folder.is_dir() {
                 return Err(CaptureError::Info {
                     path: info_path,
-                    message: format!(
-                        "keypoints.folder `{f}`: no such folder in the capture"
-                    ),
+                    message: format!("keypoints.folder `{f}`: no such folder in the capture"),
                 });
             }
             let views = views_in(&folder)?;

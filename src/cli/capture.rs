@@ -64,9 +64,15 @@ pub struct CaptureArgs {
     /// Joint clicks for initialization (default: the capture's init.json when present).
     #[arg(long, conflicts_with = "auto_init")]
     init: Option<PathBuf>,
-    /// Initialize automatically even when the capture has an init.json.
+    /// Initialize automatically even when the capture has an init.json (a detector's
+    /// keypoints, when the capture has them, still observe every frame).
     #[arg(long)]
     auto_init: bool,
+    /// Ignore the capture's 2-D keypoints (a detector's `<camera>_json/` files): by
+    /// default they initialize the body when there is no init.json and observe every
+    /// frame.
+    #[arg(long)]
+    no_keypoints: bool,
     /// Keep the shape of an earlier result (its result.json) and fit the motion only.
     #[arg(long)]
     shape_from: Option<PathBuf>,
@@ -80,7 +86,7 @@ pub struct CaptureArgs {
     /// Eq. 6 weight λ of the silhouette rays, in (0, 1].
     #[arg(long, default_value_t = 1.0)]
     lambda_silhouettes: f64,
-    /// Eq. 6 weight λ of init.json's clicked joints, in (0, 1].
+    /// Eq. 6 weight λ of the 2-D keypoints (a detector's, or init.json's clicks), in (0, 1].
     #[arg(long, default_value_t = 1.0)]
     lambda_keypoints: f64,
     /// Stiffness of the global fit's constant-angular-speed prior, relative to the data.
@@ -207,6 +213,9 @@ fn options(args: &CaptureArgs, capture: &Capture, model: &Model) -> anyhow::Resu
     ev.lambdas.points = lambda("lambda-points", args.lambda_points)?;
     ev.lambdas.silhouettes = lambda("lambda-silhouettes", args.lambda_silhouettes)?;
     ev.lambdas.keypoints = lambda("lambda-keypoints", args.lambda_keypoints)?;
+    if args.no_keypoints {
+        options.keypoints = None;
+    }
     options.init_source = match (&args.init, args.auto_init) {
         (Some(p), _) => {
             anyhow::ensure!(p.is_file(), "--init {}: no such file", p.display());
@@ -488,6 +497,7 @@ fn run_record(args: &CaptureArgs, fps: f64) -> serde_json::Value {
             "lambda_points": args.lambda_points,
             "lambda_silhouettes": args.lambda_silhouettes,
             "lambda_keypoints": args.lambda_keypoints,
+            "no_keypoints": args.no_keypoints,
             "smoothness": args.smoothness,
             "shape_prior": args.shape_prior,
             "no_global": args.no_global,
@@ -525,6 +535,15 @@ pub fn run(args: CaptureArgs) -> anyhow::Result<()> {
     };
     if let Some(path) = clicks {
         softcap::pipeline::read_clicks(&path, &capture, &model)?;
+    }
+    // So are the keypoint files and their map.
+    if let Some(o) = &options.keypoints {
+        softcap::pipeline::detections::Detections::from_capture(
+            &capture,
+            &model,
+            o.clone(),
+            &mut |_| {},
+        )?;
     }
     prepare_output(&args)?;
     if args.check {

@@ -211,7 +211,9 @@ mod tests {
     fn refuses_what_is_not_the_format() {
         let p = Path::new("cam01.0003.json");
         let wrong_count = r#"{"people":[{"pose_keypoints_2d":[1,2,1]}]}"#;
-        let e = parse_openpose(wrong_count, p, Some(25)).unwrap_err().to_string();
+        let e = parse_openpose(wrong_count, p, Some(25))
+            .unwrap_err()
+            .to_string();
         assert!(e.contains("cam01.0003.json") && e.contains("1 keypoints") && e.contains("25"));
         let nan = r#"{"people":[{"pose_keypoints_2d":[1,2,NaN]}]}"#;
         let e = parse_openpose(nan, p, None).unwrap_err().to_string();
@@ -220,7 +222,8 @@ mod tests {
         assert!(parse_openpose(bad_conf, p, None).is_err());
         let ragged = r#"{"people":[{"pose_keypoints_2d":[1,2]}]}"#;
         assert!(parse_openpose(ragged, p, None).is_err());
-        let mixed = r#"{"people":[{"pose_keypoints_2d":[1,2,1]},{"pose_keypoints_2d":[1,2,1,1,2,1]}]}"#;
+        let mixed =
+            r#"{"people":[{"pose_keypoints_2d":[1,2,1]},{"pose_keypoints_2d":[1,2,1,1,2,1]}]}"#;
         assert!(parse_openpose(mixed, p, None).is_err());
     }
 

@@ -92,7 +92,12 @@ struct MapTable {
 /// The mirror image of a keypoint name (`LHip` ↔ `RHip`, `l_knee` ↔ `r_knee`,
 /// `left_eye` ↔ `right_eye`), if it has one.
 fn mirrored(name: &str) -> Option<String> {
-    for (a, b) in [("left_", "right_"), ("Left", "Right"), ("l_", "r_"), ("L", "R")] {
+    for (a, b) in [
+        ("left_", "right_"),
+        ("Left", "Right"),
+        ("l_", "r_"),
+        ("L", "R"),
+    ] {
         if let Some(rest) = name.strip_prefix(a) {
             return Some(format!("{b}{rest}"));
         }
@@ -331,6 +336,22 @@ impl Detections {
                 }
             }
         }
+        Ok(Detections::from_people(
+            source, map, cameras, heights, raw, options,
+        ))
+    }
+
+    /// The same from people already read: `raw[frame][view]` are the people of each
+    /// view's file (empty where there is none).
+    pub fn from_people(
+        source: &Path,
+        map: KeypointMap,
+        cameras: Vec<Camera>,
+        heights: Vec<f64>,
+        raw: Vec<Vec<Vec<Person>>>,
+        options: DetectionOptions,
+    ) -> Detections {
+        let frames = raw.len();
         let mut out = Detections {
             map,
             cameras,
@@ -359,7 +380,7 @@ impl Detections {
             out.subject.push(chosen);
             out.skeleton.push(skeleton);
         }
-        Ok(out)
+        out
     }
 
     /// The keypoints of `capture` (`None` when it has none), for `model`: the map is the
@@ -421,8 +442,14 @@ impl Detections {
             .map(|s| s.1 as f64)
             .collect();
         let cameras = capture.calibration().cameras().cloned().collect();
-        let detections =
-            Detections::load(&source.folder, map, cameras, heights, &source.views, options)?;
+        let detections = Detections::load(
+            &source.folder,
+            map,
+            cameras,
+            heights,
+            &source.views,
+            options,
+        )?;
         Ok(Some(detections))
     }
 
@@ -602,15 +629,19 @@ impl Detections {
             }
         }
         let (_, chosen) = best?;
-        // The views' labels made consistent with the triangulation of them all.
-        let skeleton = self.triangulate(&chosen);
+        // Each view's labels made consistent with the triangulation of the others (a
+        // seed view's swap is outvoted by them).
         Some(
-            chosen
-                .iter()
-                .enumerate()
-                .map(|(v, p)| {
-                    p.as_ref()
-                        .map(|p| self.unswapped(p, &self.projected(v, &skeleton)))
+            (0..n)
+                .map(|v| {
+                    let p = chosen[v].as_ref()?;
+                    let mut others = chosen.clone();
+                    others[v] = None;
+                    let skeleton = self.triangulate(&others);
+                    if skeleton.iter().flatten().count() < 5 {
+                        return Some(p.clone());
+                    }
+                    Some(self.unswapped(p, &self.projected(v, &skeleton)))
                 })
                 .collect(),
         )
@@ -903,7 +934,11 @@ fn unswap_all(person: &Person, mirror: &[(usize, usize)]) -> Person {
 /// neither fits clearly.
 pub fn guess_layout(people: &[Person]) -> Option<&'static str> {
     let gap = |p: &Person, neck: usize, a: usize, b: usize| -> Option<f64> {
-        let (n, a, b) = (p.get(neck)?.as_ref()?, p.get(a)?.as_ref()?, p.get(b)?.as_ref()?);
+        let (n, a, b) = (
+            p.get(neck)?.as_ref()?,
+            p.get(a)?.as_ref()?,
+            p.get(b)?.as_ref()?,
+        );
         let width = (a.pixel - b.pixel).norm();
         (width > 1.0).then(|| (n.pixel - nalgebra::center(&a.pixel, &b.pixel)).norm() / width)
     };
@@ -950,7 +985,10 @@ joints = { a = "pelvis", b = "l_elbow" }
         let e = KeypointMap::parse(text, Path::new("map.toml"), "mine", &Model::human())
             .unwrap_err()
             .to_string();
-        assert!(e.contains("map.toml") && e.contains("l_elbow") && e.contains("l_forearm"), "{e}");
+        assert!(
+            e.contains("map.toml") && e.contains("l_elbow") && e.contains("l_forearm"),
+            "{e}"
+        );
     }
 
     fn det(x: f64, y: f64) -> Option<Detected> {
@@ -975,6 +1013,92 @@ joints = { a = "pelvis", b = "l_elbow" }
         let lone: Person = vec![None, det(1.0, 1.0), None];
         let out = unswap(&lone, &reference, &[(0, 1)]);
         assert!(out[0].is_some() && out[1].is_none());
+    }
+
+    /// Three cameras around a subject; a bystander 1.5 m away seen by the first two
+    /// views (listed first there), and the subject's knees swapped in the third view.
+    #[test]
+    fn the_subject_is_the_person_the_views_agree_on() {
+        use crate::synthetic::ring_cameras;
+        let model = Model::human();
+        let map = KeypointMap::builtin("body_25b", &model).unwrap();
+        let centre = Point3::new(0.0, 0.9, 0.0);
+        let cameras = ring_cameras(3, 3.5, 0.2, centre).unwrap();
+        let posed = PosedModel::new(&model, &model.rest_pose(), &model.neutral_shape());
+        // 3-D keypoints: mapped ones at their joints, the others near the head.
+        let body = |shift: f64| -> Vec<Point3<f64>> {
+            (0..map.keypoints.len())
+                .map(|k| {
+                    let p = match map.joint_of(k) {
+                        Some(j) => posed.joint_position(j),
+                        None => Point3::new(0.02 * k as f64 - 0.2, 1.6, 0.05),
+                    };
+                    p + nalgebra::Vector3::new(shift, 0.0, 0.0)
+                })
+                .collect()
+        };
+        let see = |camera: &Camera, points: &[Point3<f64>]| -> Person {
+            points
+                .iter()
+                .map(|p| {
+                    camera.project(p).map(|px| Detected {
+                        pixel: px,
+                        confidence: 0.9,
+                    })
+                })
+                .collect()
+        };
+        let (subject, bystander) = (body(0.0), body(1.5));
+        let knees = (
+            map.keypoints.iter().position(|k| k == "LKnee").unwrap(),
+            map.keypoints.iter().position(|k| k == "RKnee").unwrap(),
+        );
+        let frames: Vec<Vec<Vec<Person>>> = (0..3)
+            .map(|_| {
+                (0..3)
+                    .map(|v| {
+                        let mut people = Vec::new();
+                        if v < 2 {
+                            people.push(see(&cameras[v], &bystander));
+                        }
+                        let mut s = see(&cameras[v], &subject);
+                        if v == 2 {
+                            s.swap(knees.0, knees.1);
+                        }
+                        people.push(s);
+                        people
+                    })
+                    .collect()
+            })
+            .collect();
+        let d = Detections::from_people(
+            Path::new("pose"),
+            map.clone(),
+            cameras.clone(),
+            vec![1000.0; 3],
+            frames,
+            DetectionOptions::default(),
+        );
+        for f in 0..3 {
+            for v in 0..3 {
+                let seen = d.subject(f, v).expect("the subject is seen");
+                let truth = see(&cameras[v], &subject);
+                for k in 0..map.keypoints.len() {
+                    let (a, b) = (seen[k].unwrap().pixel, truth[k].unwrap().pixel);
+                    assert!(
+                        (a - b).norm() < 1e-6,
+                        "frame {f} view {v} keypoint {k}: {a} vs {b}, other {:?}",
+                        truth[if k == knees.0 { knees.1 } else { knees.0 }]
+                    );
+                }
+            }
+        }
+        // The keypoints observe the model at its joints: zero residual at the truth.
+        let k = d.keypoints(1, None, &model).unwrap().unwrap();
+        assert!(k.rms_px(&posed) < 1e-6);
+        let clicks = d.clicks(0, "000000", &model).unwrap().unwrap();
+        assert_eq!(clicks.targets.len(), map.joints.len());
+        assert!(clicks.rms_px < 1e-6);
     }
 
     #[test]

@@ -132,9 +132,7 @@ impl std::str::FromStr for Axes {
     fn from_str(s: &str) -> Result<Axes, String> {
         let parts: Vec<&str> = s.split(',').map(str::trim).collect();
         let bad = || {
-            format!(
-                "`{s}`: give the file's column for world x, y and z, e.g. `Z,X,Y` or `X,-Z,Y`"
-            )
+            format!("`{s}`: give the file's column for world x, y and z, e.g. `Z,X,Y` or `X,-Z,Y`")
         };
         if parts.len() != 3 {
             return Err(bad());
@@ -275,9 +273,7 @@ pub fn compare(
                 .collect();
             // Only the joints both define, so that the two figures count the same keypoints.
             let own = d.reprojection_of(index, &|j| {
-                positions
-                    .contains_key(&j)
-                    .then(|| posed.joint_position(j))
+                positions.contains_key(&j).then(|| posed.joint_position(j))
             });
             let other = d.reprojection_of(index, &|j| positions.get(&j).copied());
             for (which, list) in [own, other].into_iter().enumerate() {

@@ -8,8 +8,8 @@ use std::path::PathBuf;
 use image::GrayImage;
 use nalgebra::Point3;
 
-use super::evidence::{CaptureEvidence, FrameEvidence, PointSource, SilhouetteSource};
 use super::detections::Detections;
+use super::evidence::{CaptureEvidence, FrameEvidence, PointSource, SilhouetteSource};
 use super::init::{Clicks, read_clicks};
 use super::{CaptureOptions, InitSource, PipelineError, body_size};
 use crate::camera::Camera;
