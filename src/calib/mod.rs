@@ -1,4 +1,11 @@
-//! Camera calibration files in the OpenCV FileStorage layout of EasyMocap / ZJU-MoCap.
+//! Camera calibration files: the OpenCV FileStorage pair `intri.yml` + `extri.yml` of
+//! EasyMocap / ZJU-MoCap (this module, read and written), Qualisys `.qca.txt`
+//! ([`qualisys`]) and Pose2Sim `Calib*.toml` ([`pose2sim`]), both read only;
+//! [`read_calibration_file`] picks the reader of a single file by its name. Every reader
+//! returns a [`Calibration`] in OpenCV conventions (world → camera, metres, pixels;
+//! see [`Camera`]), with the image size of each camera where the file states it.
+//!
+//! ## intri.yml and extri.yml
 //!
 //! `intri.yml` holds `names` (list of camera names) and, per camera `<c>`, `K_<c>` (3×3,
 //! pixels) and `dist_<c>` (1×5 or 5×1, OpenCV order k1 k2 p1 p2 k3; fewer coefficients
@@ -14,6 +21,13 @@
 //! line and field of every problem. The writer emits the same layout with every number
 //! in Rust's shortest round-trip form (`{:e}`), so read → write → read is exact and
 //! `cv2.FileStorage` reads the output.
+//!
+//! ## Camera names across files
+//!
+//! Files name the same camera differently (`01` in EasyMocap, `cam01` or `cam_01` in
+//! Pose2Sim, `int_cam01_img` after Pose2Sim's intrinsics folder). [`camera_key`]
+//! reduces a name to a key that these spellings share, and [`Calibration::find`]
+//! looks a name up exactly first, then by key, refusing a key two cameras share.
 
 use std::collections::BTreeMap;
 use std::fmt::Write as _;
@@ -23,6 +37,12 @@ use nalgebra::{Matrix3, Rotation3, Vector3};
 
 use crate::camera::{Camera, CameraError};
 use crate::io::{IoError, write_atomic};
+
+pub mod pose2sim;
+pub mod qualisys;
+
+pub use pose2sim::{parse_pose2sim, read_pose2sim};
+pub use qualisys::{parse_qualisys, read_qualisys};
 
 /// Largest disagreement (radians) tolerated between `Rot_<c>` and `R_<c>` when a file
 /// has both.
@@ -67,6 +87,21 @@ pub enum CalibError {
         #[source]
         source: Box<CameraError>,
     },
+    /// A field of one camera is missing, malformed or not a valid value (Qualisys and
+    /// Pose2Sim files: the line is the field's, or the camera's when it is missing).
+    #[error("{path}:{line}: camera `{camera}`: `{field}`: {message}")]
+    CameraField {
+        path: PathBuf,
+        line: usize,
+        camera: String,
+        field: String,
+        message: String,
+    },
+    /// A file whose name says no calibration format softcap reads.
+    #[error(
+        "{path}: not a calibration format softcap reads: give a Qualisys `.qca.txt` (or `.qca`) or a Pose2Sim `.toml` file (an OpenCV intri.yml and extri.yml pair is read from a capture folder)"
+    )]
+    UnknownFormat { path: PathBuf },
 }
 
 /// One parsed FileStorage value.
@@ -105,10 +140,12 @@ pub struct NamedCamera {
 }
 
 /// A set of named, calibrated cameras in file order (OpenCV conventions, metres; see
-/// [`Camera`]). Names are unique.
+/// [`Camera`]), each with its image size when known. Names are unique.
 #[derive(Debug, Clone, PartialEq)]
 pub struct Calibration {
     cameras: Vec<NamedCamera>,
+    /// (width, height) in pixels per camera, when the file states it.
+    image_sizes: Vec<Option<(u32, u32)>>,
 }
 
 impl Calibration {
@@ -124,7 +161,31 @@ impl Calibration {
                 c.name
             );
         }
-        Calibration { cameras }
+        let image_sizes = vec![None; cameras.len()];
+        Calibration {
+            cameras,
+            image_sizes,
+        }
+    }
+
+    /// The same cameras with these image sizes, (width, height) in pixels, one per
+    /// camera in order (`None`: unknown).
+    ///
+    /// # Panics
+    /// When `sizes` does not have one entry per camera.
+    pub fn with_image_sizes(self, sizes: Vec<Option<(u32, u32)>>) -> Calibration {
+        assert_eq!(sizes.len(), self.cameras.len(), "one image size per camera");
+        Calibration {
+            image_sizes: sizes,
+            ..self
+        }
+    }
+
+    /// The image size (width, height) in pixels of camera `i`, when the calibration file
+    /// states it (Qualisys and Pose2Sim files do; `intri.yml` does not). `None` too when
+    /// `i` is out of range.
+    pub fn image_size(&self, i: usize) -> Option<(u32, u32)> {
+        self.image_sizes.get(i).copied().flatten()
     }
 
     /// Number of cameras.
@@ -175,6 +236,90 @@ impl Calibration {
     /// The camera called `name`.
     pub fn camera(&self, name: &str) -> Option<&Camera> {
         self.index_of(name).map(|i| self.camera_at(i))
+    }
+
+    /// The index of the camera that `name` designates, as another file may spell it:
+    /// the camera of exactly this name, else the only camera whose [`camera_key`] is
+    /// `name`'s. `None` when no camera matches, or when two or more share the key
+    /// (an ambiguous name is not guessed).
+    pub fn find(&self, name: &str) -> Option<usize> {
+        if let Some(i) = self.index_of(name) {
+            return Some(i);
+        }
+        let key = camera_key(name);
+        let mut matches = self
+            .cameras
+            .iter()
+            .enumerate()
+            .filter(|(_, c)| camera_key(&c.name) == key)
+            .map(|(i, _)| i);
+        match (matches.next(), matches.next()) {
+            (Some(i), None) => Some(i),
+            _ => None,
+        }
+    }
+}
+
+/// A camera name reduced to what its spellings in different files share, for
+/// [`Calibration::find`]: lower case; a leading `int_` and a trailing `_img` (Pose2Sim's
+/// intrinsics folders) removed; only letters and digits kept; a leading `camera` or
+/// `cam` removed when a digit follows; the leading zeros of every run of digits
+/// removed. So `cam01`, `cam_01`, `Cam1`, `cam-01`, `int_cam01_img`, `camera 1` and
+/// `01` all have the key `1`, while `cam10` has `10` and `left` stays `left`.
+pub fn camera_key(name: &str) -> String {
+    let lower = name.trim().to_lowercase();
+    let mut s = lower.as_str();
+    if let Some(rest) = s.strip_prefix("int_") {
+        s = rest;
+    }
+    if let Some(rest) = s.strip_suffix("_img") {
+        s = rest;
+    }
+    let alnum: String = s.chars().filter(|c| c.is_alphanumeric()).collect();
+    let mut s = alnum.as_str();
+    for prefix in ["camera", "cam"] {
+        if let Some(rest) = s.strip_prefix(prefix) {
+            if rest.starts_with(|c: char| c.is_ascii_digit()) {
+                s = rest;
+                break;
+            }
+        }
+    }
+    let mut key = String::with_capacity(s.len());
+    let mut chars = s.chars().peekable();
+    let mut in_digits = false;
+    while let Some(c) = chars.next() {
+        if c.is_ascii_digit() {
+            // A zero that starts a run of digits and is followed by another digit.
+            let leading = !in_digits && c == '0';
+            if leading && chars.peek().is_some_and(|n| n.is_ascii_digit()) {
+                continue;
+            }
+            in_digits = true;
+        } else {
+            in_digits = false;
+        }
+        key.push(c);
+    }
+    key
+}
+
+/// Reads the calibration in one file, by its name: `*.qca.txt` or `*.qca` is Qualisys
+/// ([`read_qualisys`]), `*.toml` Pose2Sim ([`read_pose2sim`]); any other name is refused
+/// with [`CalibError::UnknownFormat`].
+pub fn read_calibration_file(path: &Path) -> Result<Calibration, CalibError> {
+    let name = path
+        .file_name()
+        .map(|n| n.to_string_lossy().to_lowercase())
+        .unwrap_or_default();
+    if name.ends_with(".qca.txt") || name.ends_with(".qca") {
+        read_qualisys(path)
+    } else if name.ends_with(".toml") {
+        read_pose2sim(path)
+    } else {
+        Err(CalibError::UnknownFormat {
+            path: path.to_path_buf(),
+        })
     }
 }
 
@@ -713,5 +858,80 @@ mod tests {
             err.contains("intri.yml") && err.contains("K_01") && err.contains("oops"),
             "{err}"
         );
+    }
+
+    #[test]
+    fn camera_keys_match_the_spellings_of_one_camera() {
+        for name in [
+            "cam01",
+            "cam_01",
+            "Cam1",
+            "cam-01",
+            "CAM 1",
+            "int_cam01_img",
+            "01",
+            "1",
+            "camera_001",
+        ] {
+            assert_eq!(camera_key(name), "1", "{name}");
+        }
+        assert_eq!(camera_key("cam10"), "10");
+        assert_eq!(camera_key("cam00"), "0");
+        assert_eq!(camera_key("left"), "left");
+        assert_eq!(camera_key("cam_left"), "camleft");
+        assert_eq!(camera_key("cam"), "cam");
+        assert_eq!(camera_key("C02_b007"), "c2b7");
+        assert_eq!(camera_key(""), "");
+    }
+
+    fn named(names: &[&str]) -> Calibration {
+        let cam =
+            Camera::pinhole(500.0, 320.0, 240.0, Rotation3::identity(), Vector3::zeros()).unwrap();
+        Calibration::new(
+            names
+                .iter()
+                .map(|n| NamedCamera {
+                    name: n.to_string(),
+                    camera: cam.clone(),
+                })
+                .collect(),
+        )
+    }
+
+    #[test]
+    fn find_matches_exactly_then_by_key_and_refuses_ambiguity() {
+        let calib = named(&["01", "02", "cam10"]);
+        assert_eq!(calib.find("02"), Some(1));
+        assert_eq!(calib.find("cam_02"), Some(1));
+        assert_eq!(calib.find("int_cam01_img"), Some(0));
+        assert_eq!(calib.find("Cam10"), Some(2));
+        assert_eq!(calib.find("cam03"), None);
+        // Two cameras of one key: only the exact names find them.
+        let calib = named(&["cam1", "cam_01"]);
+        assert_eq!(calib.find("cam1"), Some(0));
+        assert_eq!(calib.find("cam_01"), Some(1));
+        assert_eq!(calib.find("01"), None);
+    }
+
+    #[test]
+    fn image_sizes_are_none_unless_given() {
+        let calib = named(&["a", "b"]);
+        assert_eq!(calib.image_size(0), None);
+        let calib = calib.with_image_sizes(vec![Some((640, 480)), None]);
+        assert_eq!(calib.image_size(0), Some((640, 480)));
+        assert_eq!(calib.image_size(1), None);
+        assert_eq!(calib.image_size(2), None);
+    }
+
+    #[test]
+    fn calibration_files_are_read_by_their_names() {
+        let err = read_calibration_file(Path::new("calib.json")).unwrap_err();
+        assert!(matches!(err, CalibError::UnknownFormat { .. }), "{err}");
+        assert!(err.to_string().contains(".qca.txt"), "{err}");
+        // Known names go to their reader (here: the file does not exist).
+        for name in ["x.qca.txt", "X.QCA", "Calib.toml"] {
+            let err = read_calibration_file(Path::new(name)).unwrap_err();
+            assert!(matches!(err, CalibError::Io(_)), "{name}: {err}");
+        }
     }
 }
