@@ -28,6 +28,9 @@ enum Command {
     /// Work with body model files: check, mesh, picture.
     #[command(subcommand)]
     Model(cli::model::ModelCommand),
+    /// Work with calibration files: convert Qualisys and Pose2Sim calibrations.
+    #[command(subcommand)]
+    Calib(cli::calib::CalibCommand),
     /// Disparity map of an already rectified image pair (PFM, +inf = none).
     Disparity(cli::vision::DisparityArgs),
     /// World point cloud of one frame of a capture, by correlation stereo.
@@ -58,6 +61,7 @@ fn run(args: Args) -> anyhow::Result<()> {
         Command::Evaluate(args) => cli::evaluate::run(args),
         Command::Fit(args) => cli::fit::run(args),
         Command::Model(cmd) => cli::model::run(cmd),
+        Command::Calib(cmd) => cli::calib::run(cmd),
         Command::Disparity(args) => cli::vision::disparity(args),
         Command::Stereo(args) => cli::vision::stereo(args),
     }

@@ -9,7 +9,7 @@ mod common;
 use std::path::{Path, PathBuf};
 use std::process::Command;
 
-use common::copy_capture;
+use common::{copy_capture, shared};
 
 /// One row: what is wrong, the command (run in the row's folder), and its exit status.
 struct Row {
@@ -115,6 +115,21 @@ fn bad_model(dir: &Path, name: &str) {
         .join("tests/data/bad_models")
         .join(name);
     std::fs::copy(from, dir.join(name)).unwrap();
+}
+
+/// A calibration file of the Pose2Sim demo, copied into the row's folder.
+fn demo_calib(dir: &Path, file: &str) {
+    let from = shared("multiview/pose2sim_demo_singleperson/calibration").join(file);
+    std::fs::copy(from, dir.join(file)).unwrap();
+}
+
+/// Removes the first line of a text file that contains `what`.
+fn remove_line(path: &Path, what: &str) {
+    let text = std::fs::read_to_string(path).unwrap();
+    let at = text.find(what).unwrap();
+    let start = text[..at].rfind('\n').map_or(0, |i| i + 1);
+    let end = text[at..].find('\n').map_or(text.len(), |i| at + i + 1);
+    std::fs::write(path, format!("{}{}", &text[..start], &text[end..])).unwrap();
 }
 
 fn nothing(_: &Path) {}
@@ -852,6 +867,68 @@ fn rows() -> Vec<Row> {
             setup: |d| {
                 cesium(d);
                 write(d, "result.json", "{ \"frames\": [] }");
+            },
+            exit: 1,
+        },
+        // calib convert
+        Row {
+            input: "a Qualisys calibration with a decimal comma",
+            args: &["calib", "convert", "Calib.qca.txt", "-o", "cap"],
+            setup: |d| {
+                demo_calib(d, "Calib.qca.txt");
+                edit(&d.join("Calib.qca.txt"), "107599.671875", "107599,671875");
+            },
+            exit: 1,
+        },
+        Row {
+            input: "a Qualisys camera without its `<intrinsic>`",
+            args: &["calib", "convert", "Calib.qca.txt", "-o", "cap"],
+            setup: |d| {
+                demo_calib(d, "Calib.qca.txt");
+                remove_line(&d.join("Calib.qca.txt"), "<intrinsic ");
+            },
+            exit: 1,
+        },
+        Row {
+            input: "a Pose2Sim calibration with a 2×3 `matrix`",
+            args: &["calib", "convert", "Calib_scene.toml", "-o", "cap"],
+            setup: |d| {
+                demo_calib(d, "Calib_scene.toml");
+                edit(&d.join("Calib_scene.toml"), ", [ 0.0, 0.0, 1.0]]", "]");
+            },
+            exit: 1,
+        },
+        Row {
+            input: "a Pose2Sim fisheye camera",
+            args: &["calib", "convert", "Calib_scene.toml", "-o", "cap"],
+            setup: |d| {
+                demo_calib(d, "Calib_scene.toml");
+                edit(
+                    &d.join("Calib_scene.toml"),
+                    "fisheye = false",
+                    "fisheye = true",
+                );
+            },
+            exit: 1,
+        },
+        Row {
+            input: "a calibration of a format softcap does not read",
+            args: &["calib", "convert", "calib.json", "-o", "cap"],
+            setup: |d| write(d, "calib.json", "{}"),
+            exit: 1,
+        },
+        Row {
+            input: "-o the calibration file itself",
+            args: &["calib", "convert", "Calib.qca.txt", "-o", "Calib.qca.txt"],
+            setup: |d| demo_calib(d, "Calib.qca.txt"),
+            exit: 1,
+        },
+        Row {
+            input: "-o a folder that already holds a calibration",
+            args: &["calib", "convert", "Calib.qca.txt", "-o", "cap"],
+            setup: |d| {
+                cesium(d);
+                demo_calib(d, "Calib.qca.txt");
             },
             exit: 1,
         },

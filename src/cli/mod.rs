@@ -1,5 +1,6 @@
 //! Sub-command implementations of the `softcap` binary, one file per command group.
 
+pub mod calib;
 pub mod capture;
 pub mod demo;
 pub mod evaluate;
