@@ -53,5 +53,6 @@ pub mod skeleton;
 pub mod solver;
 pub mod stereo;
 pub mod synthetic;
+pub mod video;
 
 pub use pipeline::{CaptureOptions, Progress, Reconstruction, reconstruct};
