@@ -33,17 +33,27 @@
 //!
 //! **Extract once, then read PNG files.** A capture visits frames out of order (one frame
 //! initialized, tracking forwards then backwards from it, then rounds over all frames),
-//! so every frame must be cheap to reach at any time. Measured on the shared 2-core VM
-//! with the 100-frame 1080 × 1920 sample videos (`cargo run --release --example
-//! video_access`, BENCHMARKS.md): decoding through the pipe costs about 13 ms a frame
-//! in order, but reaching one frame by seeking (`ffmpeg -ss`) starts a process and
-//! decodes from the previous key frame: 0.1–1.3 s per frame, growing with the
-//! distance to the key frame, which for these videos is the first frame; a cursor that
-//! only moves forwards makes tracking backwards quadratic. So [`extract`] decodes the
-//! video once, in order, and writes every frame as a PNG file (fast compression,
-//! encoded on all cores while FFmpeg decodes); loading a frame afterwards is reading
-//! one PNG, about 20 ms for 1080 × 1920, in any order. The price is disk space,
-//! about 2 MB per 1080 × 1920 frame.
+//! so every frame must be cheap to reach at any time. Measured on the shared 2-core VM,
+//! other builds running, with the 100-frame 1080 × 1920 sample videos (`cargo run
+//! --release --example video_access`, BENCHMARKS.md):
+//!
+//! - seeking to one frame (`ffmpeg -ss`, a process per frame) decodes from the key frame
+//!   before it: 0.35–0.60 s for frame 0, 0.99–1.7 s for frame 99 (cam01's only key
+//!   frame is its frame 0); the right frame every time, but minutes per camera and round
+//!   of a 100-frame capture;
+//! - decoding in order through a pipe: 32–84 ms a frame (13 ms on an idle machine), but a
+//!   cursor that only moves forwards must start again from frame 0 for every step of
+//!   tracking backwards, which makes it quadratic (about 1,300 frames decoded to track 50
+//!   frames backwards), and keeping decoded frames instead costs 6.2 MB each;
+//! - extracting once: 52–75 ms a frame, counting the frames included, then 14–22 ms to
+//!   read any frame back, in any order; 1.7–2.3 MB of disk per frame.
+//!
+//! So [`extract`] decodes the video once, in order, and writes every frame as a PNG file,
+//! encoded on all cores while FFmpeg decodes: fast compression after the `Up` filter,
+//! the quickest to read back of the filters measured (13–24 ms against 26–47 ms for the
+//! adaptive filter, for files 20–33 % larger). FFmpeg's own PNG writer
+//! (`-compression_level 1`) took 2.6–2.9 times as long, with files 8–23 % larger that
+//! read back in 24–40 ms.
 //!
 //! **The cache.** `extract(video, dir, …)` writes `dir/000000.png`, `dir/000001.png`, …
 //! and `dir/done.json` (the source's path, size and modification time, the frame count
@@ -959,7 +969,7 @@ fn read_pam(reader: &mut impl BufRead) -> Result<Option<RgbImage>, String> {
 }
 
 /// Writes a frame as PNG: fast compression (fdeflate) after the `Up` filter, the
-/// quickest to write and to read back (BENCHMARKS.md).
+/// quickest to read back (BENCHMARKS.md).
 fn write_png(path: &Path, frame: &RgbImage) -> std::io::Result<()> {
     use image::ImageEncoder;
     use image::codecs::png::{CompressionType, FilterType, PngEncoder};
