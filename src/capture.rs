@@ -17,7 +17,7 @@ use std::path::{Path, PathBuf};
 use image::{GrayImage, RgbImage};
 use nalgebra::Point3;
 
-use crate::calib::{CalibError, Calibration, read_calibration};
+use crate::calib::{CalibError, Calibration, read_calibration, read_calibration_file};
 use crate::io::IoError;
 use crate::io::ply::read_points;
 
@@ -34,6 +34,9 @@ struct CaptureInfo {
     fps: Option<f64>,
     /// Where a 2-D detector's keypoints are and how they are laid out.
     keypoints: Option<KeypointInfo>,
+    /// The calibration file (a `.qca.txt` or Pose2Sim `.toml`), relative to the capture,
+    /// when it is not intri.yml/extri.yml.
+    calibration: Option<String>,
 }
 
 /// `capture.json`'s `"keypoints"`: `{"folder": "pose", "layout": "body_25b", "map": "my_map.toml"}`.
@@ -77,9 +80,38 @@ pub enum CaptureError {
     Io(#[from] IoError),
     /// `intri.yml` or `extri.yml` is missing.
     #[error(
-        "{path}: no such file; a capture folder holds intri.yml and extri.yml (OpenCV YAML, the EasyMocap layout) and images/<camera>/"
+        "{path}: no such file; a capture folder holds intri.yml and extri.yml (OpenCV YAML, the EasyMocap layout), a Qualisys *.qca.txt or a Pose2Sim Calib*.toml, and images/<camera>/ or videos/<camera>.mp4"
     )]
     MissingCalibration { path: PathBuf },
+    /// Several calibration files and nothing says which.
+    #[error(
+        "{path}: several calibration files ({found}); name the one to use in capture.json: {{\"calibration\": \"{example}\"}}"
+    )]
+    SeveralCalibrations {
+        path: PathBuf,
+        found: String,
+        example: String,
+    },
+    /// A video of a camera the calibration does not have.
+    #[error("{path}: no camera of this name in {calibration} (cameras: {cameras}); calibrate it, or move the video out of videos/")]
+    UncalibratedVideo {
+        path: PathBuf,
+        calibration: PathBuf,
+        cameras: String,
+    },
+    /// A video could not be decoded.
+    #[error(transparent)]
+    Video(Box<crate::video::VideoError>),
+    /// Videos of one capture with different frame counts.
+    #[error(
+        "{path}: {frames} frames, but {reference} has {expected}: the videos of a capture are synchronized frame by frame; trim them to the same frames"
+    )]
+    VideoLength {
+        path: PathBuf,
+        frames: usize,
+        reference: PathBuf,
+        expected: usize,
+    },
     /// `images/<cam>/` does not exist for a calibrated camera.
     #[error("{path}: no image folder for camera `{camera}`")]
     MissingCamera { path: PathBuf, camera: String },
@@ -129,6 +161,15 @@ pub struct Capture {
     frames: Vec<String>,
     /// Per camera, per frame: the image file name (extensions may differ).
     files: Vec<Vec<String>>,
+    /// Per camera, the folder of its images (`images/<cam>/`, or a video's frames).
+    image_dirs: Vec<PathBuf>,
+    /// Per camera, the video its images were decoded from, if any.
+    videos: Vec<Option<PathBuf>>,
+    /// The calibration file(s): (intrinsics, extrinsics); the same file for a
+    /// calibration in one file.
+    calibration_files: (PathBuf, PathBuf),
+    /// The folder of the masks (`masks/` of the capture, or another given).
+    masks_dir: PathBuf,
     has_masks: bool,
     /// Frames per second, when `capture.json` states it.
     fps: Option<f64>,
@@ -224,29 +265,87 @@ pub fn decode_image(bytes: &[u8], path: &Path) -> Result<image::DynamicImage, Ca
 }
 
 /// Reads `capture.json` when it exists.
-/// A camera name reduced to what names of the same camera share across files:
-/// lowercase letters and digits, each run of digits without leading zeros (`cam_01`,
-/// `Cam1` and `cam01` are one camera).
-pub fn camera_key(name: &str) -> String {
-    let mut out = String::new();
-    let mut digits = String::new();
-    let flush = |digits: &mut String, out: &mut String| {
-        if !digits.is_empty() {
-            let trimmed = digits.trim_start_matches('0');
-            out.push_str(if trimmed.is_empty() { "0" } else { trimmed });
-            digits.clear();
+/// Video files a capture may hold in `videos/`.
+const VIDEO_EXTENSIONS: [&str; 7] = ["mp4", "mov", "avi", "mkv", "webm", "m4v", "mpg"];
+
+fn is_video(path: &Path) -> bool {
+    path.extension()
+        .and_then(|e| e.to_str())
+        .is_some_and(|e| VIDEO_EXTENSIONS.contains(&e.to_ascii_lowercase().as_str()))
+}
+
+/// The calibration of a capture (see [`Capture::open_with`]) and its files.
+fn find_calibration(
+    root: &Path,
+    named: Option<&str>,
+) -> Result<(Calibration, (PathBuf, PathBuf)), CaptureError> {
+    if let Some(file) = named {
+        let path = root.join(file);
+        if !path.is_file() {
+            return Err(CaptureError::Info {
+                path: root.join("capture.json"),
+                message: format!("calibration `{file}`: no such file in the capture"),
+            });
         }
-    };
-    for c in name.chars() {
-        if c.is_ascii_digit() {
-            digits.push(c);
-        } else if c.is_alphanumeric() {
-            flush(&mut digits, &mut out);
-            out.extend(c.to_lowercase());
+        let calibration = read_calibration_file(&path)?;
+        return Ok((calibration, (path.clone(), path)));
+    }
+    let (intri, extri) = (root.join("intri.yml"), root.join("extri.yml"));
+    if intri.is_file() || extri.is_file() {
+        for path in [&intri, &extri] {
+            if !path.is_file() {
+                return Err(CaptureError::MissingCalibration { path: path.clone() });
+            }
+        }
+        return Ok((read_calibration(&intri, &extri)?, (intri, extri)));
+    }
+    let mut qca = Vec::new();
+    let mut toml = Vec::new();
+    for dir in [root.to_path_buf(), root.join("calibration")] {
+        let Ok(entries) = std::fs::read_dir(&dir) else {
+            continue;
+        };
+        for path in entries.flatten().map(|e| e.path()) {
+            let name = path
+                .file_name()
+                .and_then(|n| n.to_str())
+                .unwrap_or_default()
+                .to_lowercase();
+            if !path.is_file() {
+                continue;
+            }
+            if name.ends_with(".qca.txt") || name.ends_with(".qca") {
+                qca.push(path);
+            } else if name.starts_with("calib") && name.ends_with(".toml") {
+                toml.push(path);
+            }
         }
     }
-    flush(&mut digits, &mut out);
-    out
+    qca.sort();
+    toml.sort();
+    // The Qualisys file is the marker system's own calibration: it wins over TOMLs
+    // derived from it or made otherwise.
+    let candidates = if qca.is_empty() { &toml } else { &qca };
+    match candidates.len() {
+        0 => Err(CaptureError::MissingCalibration { path: intri }),
+        1 => {
+            let path = candidates[0].clone();
+            Ok((read_calibration_file(&path)?, (path.clone(), path)))
+        }
+        _ => Err(CaptureError::SeveralCalibrations {
+            path: root.to_path_buf(),
+            found: candidates
+                .iter()
+                .map(|p| p.display().to_string())
+                .collect::<Vec<_>>()
+                .join(", "),
+            example: candidates[0]
+                .strip_prefix(root)
+                .unwrap_or(&candidates[0])
+                .display()
+                .to_string(),
+        }),
+    }
 }
 
 /// The keypoint folder of a capture: the one `capture.json` names, else the capture
@@ -276,11 +375,7 @@ fn find_keypoints(
             let Some(camera) = name.strip_suffix("_json") else {
                 continue;
             };
-            let key = camera_key(camera);
-            let matching: Vec<usize> = (0..calibration.len())
-                .filter(|&i| camera_key(calibration.name(i)) == key)
-                .collect();
-            if let [i] = matching[..] {
+            if let Some(i) = calibration.find(camera) {
                 if let Some(other) = &views[i] {
                     return Err(CaptureError::Info {
                         path: sub.clone(),
@@ -430,26 +525,127 @@ fn parse_info(text: &str, path: &Path) -> Result<CaptureInfo, CaptureError> {
 }
 
 impl Capture {
-    /// Opens `<root>`: reads the calibration and lists the frames of every camera.
+    /// Opens `<root>`: reads the calibration and lists the frames of every camera
+    /// (decoding videos into the frame cache first, see [`Capture::open_with`]).
     pub fn open(root: &Path) -> Result<Self, CaptureError> {
-        for file in ["intri.yml", "extri.yml"] {
-            let path = root.join(file);
-            if !path.is_file() {
-                return Err(CaptureError::MissingCalibration { path });
-            }
-        }
-        let calibration = read_calibration(&root.join("intri.yml"), &root.join("extri.yml"))?;
-        let mut frames: Option<Vec<String>> = None;
-        let mut files = Vec::new();
-        for name in calibration.names() {
-            let dir = root.join("images").join(&name);
-            if !dir.is_dir() {
-                return Err(CaptureError::MissingCamera {
-                    path: dir,
-                    camera: name.clone(),
+        Capture::open_with(root, &mut |_, _, _| {})
+    }
+
+    /// [`Capture::open`], reporting the decoding of each video: `progress(video, done,
+    /// total)`.
+    ///
+    /// The calibration is, in this order: the file `capture.json` names
+    /// (`{"calibration": "calibration/Calib.qca.txt"}`); `intri.yml` and `extri.yml`;
+    /// the only Qualisys `*.qca.txt` in the capture or its `calibration/` folder; the
+    /// only Pose2Sim `Calib*.toml` there. A camera's images are `images/<cam>/`, else its
+    /// video `videos/<cam>.<ext>`, decoded once into the frame cache
+    /// ([`crate::video`]); camera names match across files by [`crate::calib::camera_key`]
+    /// (`cam01`, `cam_01`). Video frames are named by number (`000000`, …).
+    pub fn open_with(
+        root: &Path,
+        progress: &mut dyn FnMut(&Path, usize, usize),
+    ) -> Result<Self, CaptureError> {
+        let info = read_info(&root.join("capture.json"))?;
+        let (calibration, calibration_files) = find_calibration(root, info.calibration.as_deref())?;
+        let image_root = root.join("images");
+        let subdirs = |dir: &Path| -> Vec<PathBuf> {
+            let mut v: Vec<PathBuf> = std::fs::read_dir(dir)
+                .map(|e| e.flatten().map(|e| e.path()).collect())
+                .unwrap_or_default();
+            v.sort();
+            v
+        };
+        let image_folders: Vec<PathBuf> = subdirs(&image_root)
+            .into_iter()
+            .filter(|p| p.is_dir())
+            .collect();
+        let video_files: Vec<PathBuf> = subdirs(&root.join("videos"))
+            .into_iter()
+            .filter(|p| p.is_file() && is_video(p))
+            .collect();
+        // Each camera's source: its image folder, else its video.
+        let named = |paths: &[PathBuf], name: &str, stem: bool| -> Option<PathBuf> {
+            let label = |p: &PathBuf| -> Option<String> {
+                let n = if stem { p.file_stem() } else { p.file_name() }?;
+                n.to_str().map(String::from)
+            };
+            paths
+                .iter()
+                .find(|p| label(p).as_deref() == Some(name))
+                .or_else(|| {
+                    let key = crate::calib::camera_key(name);
+                    let mut m = paths
+                        .iter()
+                        .filter(|p| label(p).is_some_and(|l| crate::calib::camera_key(&l) == key));
+                    match (m.next(), m.next()) {
+                        (Some(p), None) => Some(p),
+                        _ => None,
+                    }
+                })
+                .cloned()
+        };
+        for video in &video_files {
+            let stem = video
+                .file_stem()
+                .and_then(|s| s.to_str())
+                .unwrap_or_default();
+            if calibration.find(stem).is_none() && image_folders.is_empty() {
+                return Err(CaptureError::UncalibratedVideo {
+                    path: video.clone(),
+                    calibration: calibration_files.0.clone(),
+                    cameras: calibration.names().join(", "),
                 });
             }
-            let listed = list_images(&dir)?;
+        }
+        let mut frames: Option<Vec<String>> = None;
+        let mut files = Vec::new();
+        let mut image_dirs: Vec<PathBuf> = Vec::new();
+        let mut videos = Vec::new();
+        let mut fps = None;
+        let mut reference_video: Option<(PathBuf, usize)> = None;
+        for name in calibration.names() {
+            let (dir, listed, video) = if let Some(dir) = named(&image_folders, &name, false) {
+                let listed = list_images(&dir)?;
+                (dir, listed, None)
+            } else if let Some(video) = named(&video_files, &name, true) {
+                let extracted = crate::video::extract_to_cache(&video, &mut |d, t| {
+                    progress(&video, d, t)
+                })
+                .map_err(|e| CaptureError::Video(Box::new(e)))?;
+                let count = extracted.frame_count();
+                match &reference_video {
+                    None => reference_video = Some((video.clone(), count)),
+                    Some((first, n)) if *n != count => {
+                        return Err(CaptureError::VideoLength {
+                            path: video.clone(),
+                            frames: count,
+                            reference: first.clone(),
+                            expected: *n,
+                        });
+                    }
+                    _ => {}
+                }
+                if fps.is_none() {
+                    fps = extracted.info().fps;
+                }
+                let listed = (0..count)
+                    .map(|i| {
+                        let file = extracted
+                            .frame_path(i)
+                            .file_name()
+                            .and_then(|n| n.to_str())
+                            .unwrap_or_default()
+                            .to_string();
+                        (format!("{i:06}"), file)
+                    })
+                    .collect();
+                (extracted.dir().to_path_buf(), listed, Some(video))
+            } else {
+                return Err(CaptureError::MissingCamera {
+                    path: image_root.join(&name),
+                    camera: name.clone(),
+                });
+            };
             let stems: Vec<String> = listed.iter().map(|(s, _)| s.clone()).collect();
             match &frames {
                 None => frames = Some(stems),
@@ -465,7 +661,7 @@ impl Capture {
                     }
                     if let Some(f) = stems.iter().find(|f| !reference.contains(f)) {
                         return Err(CaptureError::MissingFrame {
-                            path: root.join("images").join(first),
+                            path: image_dirs[0].clone(),
                             camera: first.to_string(),
                             frame: f.clone(),
                             reference: name.clone(),
@@ -474,25 +670,48 @@ impl Capture {
                 }
             }
             files.push(listed.into_iter().map(|(_, f)| f).collect());
+            image_dirs.push(dir);
+            videos.push(video);
         }
         let frames = frames.unwrap_or_default();
         if frames.is_empty() {
-            return Err(CaptureError::NoFrames {
-                path: root.join("images"),
-            });
+            return Err(CaptureError::NoFrames { path: image_root });
         }
         let has_masks = root.join("masks").is_dir();
-        let info = read_info(&root.join("capture.json"))?;
         let keypoints = find_keypoints(root, info.keypoints.as_ref(), &calibration, &frames)?;
         Ok(Capture {
             root: root.to_path_buf(),
             calibration,
             frames,
             files,
+            image_dirs,
+            videos,
+            calibration_files,
+            masks_dir: root.join("masks"),
             has_masks,
-            fps: info.fps,
+            fps: info.fps.or(fps),
             keypoints,
         })
+    }
+
+    /// The same capture with its foreground masks taken from `dir`
+    /// (`dir/<camera>/<frame>.png`) instead of its own `masks/`: masks made for it, e.g.
+    /// by background subtraction.
+    pub fn with_masks(mut self, dir: &Path) -> Capture {
+        self.masks_dir = dir.to_path_buf();
+        self.has_masks = dir.is_dir();
+        self
+    }
+
+    /// The calibration's files: (intrinsics, extrinsics), the same file twice for a
+    /// calibration in one file.
+    pub fn calibration_files(&self) -> (&Path, &Path) {
+        (&self.calibration_files.0, &self.calibration_files.1)
+    }
+
+    /// The video camera `cam` (calibration index) was decoded from, if any.
+    pub fn video(&self, cam: usize) -> Option<&Path> {
+        self.videos.get(cam)?.as_deref()
     }
 
     /// Frames per second, when the capture states it (`capture.json`: `{ "fps": 25 }`).
@@ -534,16 +753,12 @@ impl Capture {
 
     /// The image file of camera `cam` (calibration index) in frame `index`.
     pub(crate) fn image_path(&self, cam: usize, index: usize) -> PathBuf {
-        self.root
-            .join("images")
-            .join(self.calibration.name(cam))
-            .join(&self.files[cam][index])
+        self.image_dirs[cam].join(&self.files[cam][index])
     }
 
     /// The mask file of camera `cam` (calibration index) in frame `index`.
     pub(crate) fn mask_path(&self, cam: usize, index: usize) -> PathBuf {
-        self.root
-            .join("masks")
+        self.masks_dir
             .join(self.calibration.name(cam))
             .join(format!("{}.png", self.frames[index]))
     }
@@ -589,11 +804,7 @@ impl Capture {
 
     /// The mask of camera `cam` in `frame`, which must be `size` (the image's).
     fn mask(&self, cam: &str, frame: &str, size: (u32, u32)) -> Result<GrayImage, CaptureError> {
-        let path = self
-            .root
-            .join("masks")
-            .join(cam)
-            .join(format!("{frame}.png"));
+        let path = self.masks_dir.join(cam).join(format!("{frame}.png"));
         if !path.is_file() {
             return Err(CaptureError::MissingMask {
                 path,

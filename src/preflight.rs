@@ -53,10 +53,11 @@ pub fn check_capture(capture: &Capture, scope: CheckScope) -> Result<Vec<String>
     let mut warnings = Vec::new();
     let root = capture.root();
     let calib = capture.calibration();
+    let (intri, _) = capture.calibration_files();
     if calib.len() < 2 {
         problems.push(format!(
             "{}: {} camera{} ({}); softcap needs at least two calibrated views",
-            root.join("intri.yml").display(),
+            intri.display(),
             calib.len(),
             if calib.len() == 1 { "" } else { "s" },
             calib
@@ -151,7 +152,7 @@ pub fn check_capture(capture: &Capture, scope: CheckScope) -> Result<Vec<String>
             if !(0.0..=w as f64).contains(&cx) || !(0.0..=h as f64).contains(&cy) {
                 problems.push(format!(
                     "{}: K_{}'s principal point ({cx}, {cy}) lies outside the camera's images of {}: the calibration is for another image size{}",
-                    root.join("intri.yml").display(),
+                    intri.display(),
                     named.name,
                     pixels((w, h)),
                     if (0.0..=h as f64).contains(&cx) && (0.0..=w as f64).contains(&cy) {
@@ -165,10 +166,35 @@ pub fn check_capture(capture: &Capture, scope: CheckScope) -> Result<Vec<String>
             {
                 warnings.push(format!(
                     "{}: K_{}'s principal point ({cx}, {cy}) is far from the centre of the camera's images of {}; check that the calibration is for this image size",
-                    root.join("intri.yml").display(),
+                    intri.display(),
                     named.name,
                     pixels((w, h))
                 ));
+            }
+            // A calibration that states its image size: a view a few pixels off (a
+            // crop at the right or bottom edge) keeps its intrinsics; one of another
+            // size is another camera mode.
+            if let Some((cw, ch)) = calib.image_size(cam) {
+                let off = |a: u32, b: u32| (a as f64 - b as f64).abs() / b as f64;
+                if (cw, ch) != (w, h) {
+                    if off(w, cw) <= 0.02 && off(h, ch) <= 0.02 {
+                        warnings.push(format!(
+                            "{}: camera `{}`'s images are {}, its calibration's {}: used as they are (a crop of a few pixels at the right or bottom edge keeps the intrinsics)",
+                            intri.display(),
+                            named.name,
+                            pixels((w, h)),
+                            pixels((cw, ch))
+                        ));
+                    } else {
+                        problems.push(format!(
+                            "{}: camera `{}`'s images are {}, but the calibration is for {}: calibrate this image size, or give the images the calibration's",
+                            intri.display(),
+                            named.name,
+                            pixels((w, h)),
+                            pixels((cw, ch))
+                        ));
+                    }
+                }
             }
         }
     }
@@ -291,7 +317,7 @@ fn facing(capture: &Capture) -> (Option<String>, Option<String>) {
     }
     let text = format!(
         "{}: the cameras' optical axes meet at ({:.2}, {:.2}, {:.2}) m, behind camera{} {}",
-        capture.root().join("extri.yml").display(),
+        capture.calibration_files().1.display(),
         meet.x,
         meet.y,
         meet.z,

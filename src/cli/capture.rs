@@ -515,7 +515,7 @@ pub fn run(args: CaptureArgs) -> anyhow::Result<()> {
         "{}: no such capture folder (it must hold intri.yml, extri.yml and images/<camera>/)",
         args.capture.display()
     );
-    let capture = Capture::open(&args.capture)?;
+    let capture = super::progress::open_capture(args.quiet, &args.capture)?;
     let options = options(&args, &capture, &model)?;
     let (fps, fps_from) = frame_rate(&args, &capture)?;
     // The whole capture is checked before the output folder is touched.

@@ -58,7 +58,7 @@ pub fn run(args: EvaluateArgs) -> anyhow::Result<()> {
     let (shape, frames) = result
         .poses(&model)
         .map_err(|e| anyhow::anyhow!("{}: {e}", args.result.display()))?;
-    let capture = Capture::open(&args.capture)?;
+    let capture = super::progress::open_capture(false, &args.capture)?;
     let maps = match &args.joint_map {
         Some(p) => {
             let text = std::fs::read_to_string(p).with_context(|| p.display().to_string())?;

@@ -35,3 +35,28 @@ pub fn note(quiet: bool, bar: Option<&ProgressBar>, text: &str) {
         _ => eprintln!("  note: {text}"),
     }
 }
+
+/// Opens a capture, with a bar per video decoded into the frame cache (a capture of
+/// videos; nothing is shown for a cached one).
+pub fn open_capture(quiet: bool, root: &std::path::Path) -> anyhow::Result<softcap::capture::Capture> {
+    let mut current: Option<(std::path::PathBuf, ProgressBar)> = None;
+    let capture = softcap::capture::Capture::open_with(root, &mut |video, done, total| {
+        if current.as_ref().is_none_or(|(v, _)| v != video) {
+            if let Some((_, b)) = current.take() {
+                b.finish_and_clear();
+            }
+            if done >= total {
+                return;
+            }
+            let label = format!("decoding {}", video.display());
+            current = Some((video.to_path_buf(), bar(quiet, &label, total)));
+        }
+        if let Some((_, b)) = &current {
+            b.set_position(done as u64);
+        }
+    })?;
+    if let Some((_, b)) = current {
+        b.finish_and_clear();
+    }
+    Ok(capture)
+}

@@ -929,31 +929,31 @@ fn unswap_all(person: &Person, mirror: &[(usize, usize)]) -> Person {
 }
 
 /// The layout of people's keypoints when the files do not state it: BODY_25's second
-/// keypoint is the neck, between the shoulders (its third and sixth); BODY_25B's is an
-/// eye, and its neck (eighteenth) lies between its sixth and seventh. `None` when
-/// neither fits clearly.
+/// keypoint is the neck, BODY_25B's an eye, so its distance to the first (the nose) is
+/// about a tenth of the person's height in BODY_25 and a fiftieth in BODY_25B (the
+/// median over `people`). `None` when it is neither clearly.
 pub fn guess_layout(people: &[Person]) -> Option<&'static str> {
-    let gap = |p: &Person, neck: usize, a: usize, b: usize| -> Option<f64> {
-        let (n, a, b) = (
-            p.get(neck)?.as_ref()?,
-            p.get(a)?.as_ref()?,
-            p.get(b)?.as_ref()?,
-        );
-        let width = (a.pixel - b.pixel).norm();
-        (width > 1.0).then(|| (n.pixel - nalgebra::center(&a.pixel, &b.pixel)).norm() / width)
+    let ratio = |p: &Person| -> Option<f64> {
+        if p.len() != 25 {
+            return None;
+        }
+        let (nose, second) = (p[0].as_ref()?, p[1].as_ref()?);
+        let ys: Vec<f64> = p.iter().flatten().map(|d| d.pixel.y).collect();
+        let (lo, hi) = ys
+            .iter()
+            .fold((f64::INFINITY, f64::NEG_INFINITY), |a, &y| (a.0.min(y), a.1.max(y)));
+        let height = hi - lo;
+        (ys.len() >= 10 && height > 1.0).then(|| (nose.pixel - second.pixel).norm() / height)
     };
-    let median = |mut v: Vec<f64>| -> Option<f64> {
-        v.sort_by(f64::total_cmp);
-        v.get(v.len() / 2).copied()
-    };
-    let b25 = median(people.iter().filter_map(|p| gap(p, 1, 2, 5)).collect());
-    let b25b = median(people.iter().filter_map(|p| gap(p, 17, 5, 6)).collect());
-    match (b25, b25b) {
-        (Some(a), Some(b)) if a < 0.25 && b > 0.5 => Some("body_25"),
-        (Some(a), Some(b)) if b < 0.25 && a > 0.5 => Some("body_25b"),
-        (Some(a), None) if a < 0.25 => Some("body_25"),
-        (None, Some(b)) if b < 0.25 => Some("body_25b"),
-        _ => None,
+    let mut r: Vec<f64> = people.iter().filter_map(ratio).collect();
+    r.sort_by(f64::total_cmp);
+    let median = *r.get(r.len() / 2)?;
+    if median < 0.05 {
+        Some("body_25b")
+    } else if median > 0.08 {
+        Some("body_25")
+    } else {
+        None
     }
 }
 

@@ -360,9 +360,11 @@ pub fn reconstruct(
             progress(Progress::Note(format!("stereo: {note}")));
         }
         if sequence.evidence().rig().is_none() {
-            progress(Progress::Note(
-                "stereo: no camera pair is close enough to parallel; 3-D points come from the masks' visual hull".into(),
-            ));
+            progress(Progress::Note(if sequence.evidence().uses_masks() {
+                "stereo: no camera pair is close enough to parallel; 3-D points come from the masks' visual hull".into()
+            } else {
+                "stereo: no camera pair is close enough to parallel, and no masks for a visual hull: no 3-D points".into()
+            }));
         }
         let mut result = reconstruct_sequence(&sequence, model, options, progress)?;
         result
