@@ -16,6 +16,7 @@
 use image::GrayImage;
 use nalgebra::Point2;
 
+pub mod background;
 pub mod hull;
 pub mod snake;
 
