@@ -14,9 +14,14 @@
 //! enter the pixel's statistics, so that a body part that stays put in most frames does
 //! not become background. A pixel left with fewer than [`BackgroundOptions::min_samples`]
 //! non-excluded samples falls back to the statistics of all its samples and is marked
-//! *unknown* ([`Background::unknown`]): its background value is probably the body itself,
-//! so it is classified as background in every frame where the body is there. The caller
-//! decides what an unknown pixel is worth (it is no evidence either way).
+//! *unknown* ([`Background::unknown`]). Its statistics then describe what the exclusion
+//! masks put there in every sample, the body, so the test is inverted there: an unknown
+//! pixel is foreground when it is within the threshold of its statistics (it looks as
+//! the body usually looks there) and background otherwise (the body has left and shows
+//! a background never seen, or another part of the body passes). Without exclusion
+//! masks no pixel is unknown. An unknown pixel is weak evidence: the caller may weigh it
+//! so. Where the exclusion masks' margin around a body part that never moved covers
+//! background in every sample, that margin is unknown and matches: it is foreground.
 //!
 //! **Classification** ([`Background::foreground`]). A pixel's distance to the background
 //! is measured in units of its own noise: `D² = Σ_c ((I_c − E_c) / σ_c)²` over the three
@@ -96,7 +101,9 @@ pub struct BackgroundOptions {
     /// resolution, affordable at 1088 × 1920: see BENCHMARKS.md).
     pub downsample: u32,
     /// A pixel with fewer non-excluded samples than this uses all its samples and is
-    /// marked unknown. Default 3.
+    /// marked unknown. Default 1: any sample that saw the background beats the fallback,
+    /// whose median is probably the body (the spread of one or two samples is no
+    /// measure: the noise floor stands in for it).
     pub min_samples: usize,
     /// Foreground threshold: the noise-weighted distance `D` to the background, in
     /// standard deviations of the pixel's own noise. Default 5 (D² is χ² with 3 degrees
@@ -116,17 +123,20 @@ pub struct BackgroundOptions {
     /// Default 1.0 (any darkening; a brighter pixel is never a shadow).
     pub shadow_max_ratio: f32,
     /// A shadow's colour is within this angle (degrees) of the background colour's
-    /// direction in RGB, or within `shadow_chroma`. Default 4.
+    /// direction in RGB, or within `shadow_chroma`. Default 2 (skin in front of a warm
+    /// beige wall, darker by 0.6, differs from it by 3–4°).
     pub shadow_angle: f32,
     /// A shadow's chromaticity distortion (what is left of the pixel once the background
     /// colour is scaled to it: two degrees of freedom) is within this many standard
     /// deviations of the pixel's noise, or within `shadow_angle`. Default 3 (for
     /// Gaussian noise 99 % of a shadow's pixels pass; the opening removes the rest).
     pub shadow_chroma: f32,
-    /// Radius (pixels at full resolution, disc) of the opening that removes speckle.
+    /// Radius (pixels at full resolution, in the L1 metric: a diamond) of the opening
+    /// that removes speckle. `imageproc`'s L1 morphology is two passes of a distance
+    /// transform; its Euclidean one costs about 0.25 s a frame at 1088 × 1920.
     /// Default 2.
     pub open_radius: u8,
-    /// Radius (pixels at full resolution, disc) of the closing that joins fragments.
+    /// Radius (pixels at full resolution, L1 metric) of the closing that joins fragments.
     /// Default 4.
     pub close_radius: u8,
     /// Holes (background regions not connected to the image border) of at most this many
@@ -144,13 +154,13 @@ impl Default for BackgroundOptions {
         BackgroundOptions {
             samples: 40,
             downsample: 1,
-            min_samples: 3,
+            min_samples: 1,
             threshold: 5.0,
             noise_floor: 2.5,
             shadows: true,
             shadow_min_ratio: 0.5,
             shadow_max_ratio: 1.0,
-            shadow_angle: 4.0,
+            shadow_angle: 2.0,
             shadow_chroma: 3.0,
             open_radius: 2,
             close_radius: 4,
@@ -241,13 +251,7 @@ enum Class {
 }
 
 fn check_options(options: &BackgroundOptions) -> Result<(), BackgroundError> {
-    let bad = |name, value: String, why| {
-        Err(BackgroundError::Option {
-            name,
-            value,
-            why,
-        })
-    };
+    let bad = |name, value: String, why| Err(BackgroundError::Option { name, value, why });
     if options.samples == 0 {
         return bad("samples", "0".into(), "at least one frame is needed");
     }
@@ -268,8 +272,7 @@ fn check_options(options: &BackgroundOptions) -> Result<(), BackgroundError> {
             "a non-negative number of grey levels",
         );
     }
-    if !(options.shadow_min_ratio >= 0.0 && options.shadow_min_ratio <= options.shadow_max_ratio)
-    {
+    if !(options.shadow_min_ratio >= 0.0 && options.shadow_min_ratio <= options.shadow_max_ratio) {
         return bad(
             "shadow_min_ratio",
             options.shadow_min_ratio.to_string(),
@@ -336,14 +339,15 @@ fn reduce_mask(mask: &GrayImage, f: u32) -> GrayImage {
     })
 }
 
-/// Median of `v` (sorted in place); the mean of the two middle values for an even count.
-fn median_sorted(v: &mut [f32]) -> f32 {
-    v.sort_unstable_by(|a, b| a.total_cmp(b));
+/// Twice the median of `v` (reordered), exact in integers: the sum of the two middle
+/// values for an even count. `v` is not empty.
+fn twice_median(v: &mut [u16]) -> u16 {
     let n = v.len();
+    let (below, &mut upper, _) = v.select_nth_unstable(n / 2);
     if n % 2 == 1 {
-        v[n / 2]
+        2 * upper
     } else {
-        0.5 * (v[n / 2 - 1] + v[n / 2])
+        upper + below.iter().copied().max().unwrap_or(upper)
     }
 }
 
@@ -448,12 +452,15 @@ impl Background {
                         values.extend(
                             (0..n)
                                 .filter(|&k| use_all || kept(k))
-                                .map(|k| frame_rows[k][3 * x + c] as f32),
+                                .map(|k| frame_rows[k][3 * x + c] as u16),
                         );
-                        m[c] = median_sorted(&mut values);
+                        let tm = twice_median(&mut values);
                         deviations.clear();
-                        deviations.extend(values.iter().map(|&a| (a - m[c]).abs()));
-                        s[c] = MAD_TO_SIGMA * median_sorted(&mut deviations);
+                        deviations.extend(values.iter().map(|&a| (2 * a).abs_diff(tm)));
+                        // Deviations are in half grey levels: twice their median is four
+                        // times the MAD.
+                        m[c] = 0.5 * tm as f32;
+                        s[c] = MAD_TO_SIGMA * 0.25 * twice_median(&mut deviations) as f32;
                     }
                     med.push(m);
                     spr.push(s);
@@ -547,10 +554,20 @@ impl Background {
             .par_chunks_exact(3)
             .zip(self.median.par_iter())
             .zip(self.spread.par_iter())
-            .map(|((px, e), s)| {
+            .zip(self.unknown.par_iter())
+            .map(|(((px, e), s), &unknown)| {
                 let i = [px[0] as f32, px[1] as f32, px[2] as f32];
                 let w = [0, 1, 2].map(|c| 1.0 / (s[c] * s[c] + floor2).max(1e-6));
                 let d2: f32 = (0..3).map(|c| (i[c] - e[c]).powi(2) * w[c]).sum();
+                if unknown {
+                    // The statistics describe what the exclusion masks put there in every
+                    // sample: the body.
+                    return if d2 <= t2 {
+                        Class::Foreground
+                    } else {
+                        Class::Background
+                    };
+                }
                 if d2 <= t2 {
                     return Class::Background;
                 }
@@ -608,9 +625,9 @@ impl Background {
             });
         }
         let classes = self.classify(image, options)?;
+        let prior = reduce_mask(prior, self.factor);
         let raw = self.to_mask(&classes, |c| c == Class::Foreground);
         let mask = cleanup(raw, options, self.factor, self.area());
-        let prior = reduce_mask(prior, self.factor);
         let labels = connected_components(&mask, Connectivity::Eight, Luma([0u8]));
         let mut keep = vec![false; labels.pixels().map(|p| p[0]).max().unwrap_or(0) as usize + 1];
         for (l, p) in labels.pixels().zip(prior.pixels()) {
@@ -685,21 +702,23 @@ fn cleanup(
     let scale = |r: u8| ((r as u32 + factor / 2) / factor).min(255) as u8;
     let open = scale(options.open_radius);
     if open > 0 {
-        imageproc::morphology::open_mut(&mut mask, Norm::L2, open);
+        imageproc::morphology::open_mut(&mut mask, Norm::L1, open);
     }
     let close = scale(options.close_radius);
     if close > 0 {
-        imageproc::morphology::close_mut(&mut mask, Norm::L2, close);
+        imageproc::morphology::close_mut(&mut mask, Norm::L1, close);
     }
     let per_pixel = (factor as f64).powi(2);
     if options.max_hole_area != Some(0) {
-        fill_holes(&mut mask, options.max_hole_area.map(|a| a as f64 / per_pixel));
+        fill_holes(
+            &mut mask,
+            options.max_hole_area.map(|a| a as f64 / per_pixel),
+        );
     }
     let min_area = options.min_area * full_area as f64 / per_pixel;
     if min_area > 0.0 {
         let labels = connected_components(&mask, Connectivity::Eight, Luma([0u8]));
-        let mut counts =
-            vec![0u64; labels.pixels().map(|p| p[0]).max().unwrap_or(0) as usize + 1];
+        let mut counts = vec![0u64; labels.pixels().map(|p| p[0]).max().unwrap_or(0) as usize + 1];
         for l in labels.pixels() {
             counts[l[0] as usize] += 1;
         }
@@ -713,26 +732,36 @@ fn cleanup(
 }
 
 /// Fills the background regions (4-connected) of `mask` that do not touch the image
-/// border and hold at most `max_area` pixels (all of them when `None`).
+/// border and hold at most `max_area` pixels (all of them when `None`): what a flood
+/// fill from outside the image does not reach.
 fn fill_holes(mask: &mut GrayImage, max_area: Option<f64>) {
     let (w, h) = mask.dimensions();
-    if w == 0 || h == 0 {
-        return;
-    }
-    let labels = connected_components(&*mask, Connectivity::Four, Luma([255u8]));
-    let count = labels.pixels().map(|p| p[0]).max().unwrap_or(0) as usize + 1;
-    let mut border = vec![false; count];
-    let mut sizes = vec![0u64; count];
-    for (x, y, l) in labels.enumerate_pixels() {
-        sizes[l[0] as usize] += 1;
-        if x == 0 || y == 0 || x + 1 == w || y + 1 == h {
-            border[l[0] as usize] = true;
+    let mut padded = GrayImage::new(w + 2, h + 2);
+    image::imageops::replace(&mut padded, &*mask, 1, 1);
+    imageproc::drawing::flood_fill_mut(&mut padded, 0, 0, Luma([128u8]));
+    let hole = |x: u32, y: u32| padded.get_pixel(x + 1, y + 1)[0] == 0;
+    match max_area {
+        None => {
+            for (x, y, m) in mask.enumerate_pixels_mut() {
+                if hole(x, y) {
+                    m[0] = 255;
+                }
+            }
         }
-    }
-    for (m, l) in mask.pixels_mut().zip(labels.pixels()) {
-        let l = l[0] as usize;
-        if l != 0 && !border[l] && max_area.is_none_or(|a| sizes[l] as f64 <= a) {
-            m[0] = 255;
+        Some(max_area) => {
+            let holes = GrayImage::from_fn(w, h, |x, y| Luma([if hole(x, y) { 255 } else { 0 }]));
+            let labels = connected_components(&holes, Connectivity::Four, Luma([0u8]));
+            let mut sizes =
+                vec![0u64; labels.pixels().map(|p| p[0]).max().unwrap_or(0) as usize + 1];
+            for l in labels.pixels() {
+                sizes[l[0] as usize] += 1;
+            }
+            for (m, l) in mask.pixels_mut().zip(labels.pixels()) {
+                let l = l[0] as usize;
+                if l != 0 && sizes[l] as f64 <= max_area {
+                    m[0] = 255;
+                }
+            }
         }
     }
 }
@@ -841,7 +870,9 @@ mod tests {
             .enumerate_pixels()
             .map(|(x, y, p)| {
                 let e = background(x, y);
-                (0..3).map(|c| (p[c] as f32 - e[c]).abs()).fold(0.0, f32::max)
+                (0..3)
+                    .map(|c| (p[c] as f32 - e[c]).abs())
+                    .fold(0.0, f32::max)
             })
             .fold(0.0, f32::max);
         assert!(err < 12.0, "background off by {err}");
@@ -853,7 +884,10 @@ mod tests {
             let iou = iou(&mask, &blob);
             let shadow_bg = background_fraction(&mask, &shadow);
             assert!(iou >= 0.9, "blob at {cx}: IoU {iou}");
-            assert!(shadow_bg >= 0.95, "blob at {cx}: shadow {shadow_bg} background");
+            assert!(
+                shadow_bg >= 0.95,
+                "blob at {cx}: shadow {shadow_bg} background"
+            );
             let rest = truth(|x, y| !in_blob(cx, x, y) && !in_shadow(cx, x, y));
             assert!(background_fraction(&mask, &rest) > 0.995);
             // The raw shadow classification covers the shadow.
@@ -904,79 +938,95 @@ mod tests {
         let n = coloured.pixels().filter(|p| p[0] != 0).count();
         let blob = truth(|x, y| in_blob(83.0, x, y));
         let all = blob.pixels().filter(|p| p[0] != 0).count();
-        assert!(n * 2 > all, "{n} of {all} blob pixels on a coloured background");
+        assert!(
+            n * 2 > all,
+            "{n} of {all} blob pixels on a coloured background"
+        );
         let found = 1.0 - background_fraction(&mask, &coloured);
         assert!(found >= 0.95, "{found} of the blob on colour found");
     }
 
     #[test]
     fn exclusion_masks_recover_a_blob_that_rarely_leaves() {
-        // The blob stands at x = 80 in 17 of 20 frames and is away in 3: the median of
-        // all samples is the blob; with the blob's frames excluded there, the 3 free
-        // samples give the background.
-        let mut rng = StdRng::seed_from_u64(4);
-        let away = [3, 10, 16];
-        let frames: Vec<RgbImage> = (0..20)
-            .map(|k| {
-                let blob = (!away.contains(&k)).then_some(80.0);
-                frame(&mut rng, blob, false)
-            })
-            .collect();
-        let dilated = imageproc::morphology::dilate(
-            &truth(|x, y| in_blob(80.0, x, y)),
-            Norm::L2,
-            4,
-        );
-        let empty = GrayImage::new(W, H);
-        let masks: Vec<&GrayImage> = (0..20)
-            .map(|k| if away.contains(&k) { &empty } else { &dilated })
-            .collect();
-        let options = BackgroundOptions::default();
-        let test = frame(&mut rng, Some(80.0), false);
-        let blob = truth(|x, y| in_blob(80.0, x, y));
+        // The blob stands at x = 80 in all frames but a few: the median of all samples is
+        // the blob; with the blob's frames excluded there, the free samples give the
+        // background, even a single one.
+        for away in [&[3usize, 10, 16][..], &[10]] {
+            let mut rng = StdRng::seed_from_u64(4);
+            let frames: Vec<RgbImage> = (0..20)
+                .map(|k| {
+                    let blob = (!away.contains(&k)).then_some(80.0);
+                    frame(&mut rng, blob, false)
+                })
+                .collect();
+            let dilated =
+                imageproc::morphology::dilate(&truth(|x, y| in_blob(80.0, x, y)), Norm::L2, 4);
+            let empty = GrayImage::new(W, H);
+            let masks: Vec<&GrayImage> = (0..20)
+                .map(|k| if away.contains(&k) { &empty } else { &dilated })
+                .collect();
+            let options = BackgroundOptions::default();
+            let test = frame(&mut rng, Some(80.0), false);
+            let blob = truth(|x, y| in_blob(80.0, x, y));
 
-        let plain = Background::estimate(&refs(&frames), None, &options).unwrap();
-        let lost = iou(&plain.foreground(&test, &options).unwrap(), &blob);
-        assert!(lost < 0.1, "without exclusion IoU {lost}");
+            let plain = Background::estimate(&refs(&frames), None, &options).unwrap();
+            let lost = iou(&plain.foreground(&test, &options).unwrap(), &blob);
+            assert!(
+                lost < 0.1,
+                "away in {away:?}, without exclusion: IoU {lost}"
+            );
 
-        let bg = Background::estimate(&refs(&frames), Some(&masks), &options).unwrap();
-        assert_eq!(bg.unknown().pixels().filter(|p| p[0] != 0).count(), 0);
-        let found = iou(&bg.foreground(&test, &options).unwrap(), &blob);
-        assert!(found >= 0.9, "with exclusion IoU {found}");
+            let bg = Background::estimate(&refs(&frames), Some(&masks), &options).unwrap();
+            assert_eq!(bg.unknown().pixels().filter(|p| p[0] != 0).count(), 0);
+            let found = iou(&bg.foreground(&test, &options).unwrap(), &blob);
+            assert!(
+                found >= 0.9,
+                "away in {away:?}, with exclusion: IoU {found}"
+            );
 
-        // More free samples required than there are: the pixels are unknown and fall
-        // back to all samples, where the blob is background again.
-        let strict = BackgroundOptions {
-            min_samples: 4,
-            ..Default::default()
-        };
-        let bg = Background::estimate(&refs(&frames), Some(&masks), &strict).unwrap();
-        assert_eq!(bg.unknown(), dilated);
-        let fallback = iou(&bg.foreground(&test, &strict).unwrap(), &blob);
-        assert!(fallback < 0.1, "fallback IoU {fallback}");
+            // More free samples required than there are: the pixels are unknown, fall back
+            // to all samples, whose median is the blob, and the inverted test finds the
+            // blob with the exclusion's margin.
+            let strict = BackgroundOptions {
+                min_samples: away.len() + 1,
+                ..Default::default()
+            };
+            let bg = Background::estimate(&refs(&frames), Some(&masks), &strict).unwrap();
+            assert_eq!(bg.unknown(), dilated);
+            let fallback = iou(&bg.foreground(&test, &strict).unwrap(), &dilated);
+            assert!(
+                fallback > 0.95,
+                "away in {away:?}, fallback: IoU {fallback}"
+            );
+        }
     }
 
     #[test]
     fn a_pixel_excluded_in_every_frame_is_unknown() {
-        // The blob never moves and the exclusion masks cover it in every frame: nothing
-        // is known of the background there. The documented fallback: all samples, so
-        // the blob is background, and `unknown` says where.
+        // The blob never moves and the exclusion masks cover it (and a margin of 4
+        // pixels) in every frame: nothing is known of the background there. The
+        // documented fallback: all samples, whose median is the blob, and the inverted
+        // test: the blob is found, with the margin (where the background never changed).
         let mut rng = StdRng::seed_from_u64(5);
         let frames: Vec<RgbImage> = (0..20)
             .map(|_| frame(&mut rng, Some(80.0), false))
             .collect();
-        let dilated = imageproc::morphology::dilate(
-            &truth(|x, y| in_blob(80.0, x, y)),
-            Norm::L2,
-            4,
-        );
+        let blob = truth(|x, y| in_blob(80.0, x, y));
+        let dilated = imageproc::morphology::dilate(&blob, Norm::L2, 4);
         let masks: Vec<&GrayImage> = (0..20).map(|_| &dilated).collect();
         let options = BackgroundOptions::default();
         let bg = Background::estimate(&refs(&frames), Some(&masks), &options).unwrap();
         assert_eq!(bg.unknown(), dilated);
         let test = frame(&mut rng, Some(80.0), false);
         let mask = bg.foreground(&test, &options).unwrap();
-        let blob = truth(|x, y| in_blob(80.0, x, y));
+        assert!(iou(&mask, &dilated) > 0.97, "IoU {}", iou(&mask, &dilated));
+        let near = bg.foreground_near(&test, &dilated, &options).unwrap();
+        assert_eq!(near, mask);
+        // The blob gone, the pixels that showed it differ from their statistics: only
+        // the margin, a ring 4 pixels wide, matches; the opening (radius 2) keeps most
+        // of it.
+        let gone = frame(&mut rng, None, false);
+        let mask = bg.foreground(&gone, &options).unwrap();
         assert!(background_fraction(&mask, &blob) > 0.95);
     }
 
@@ -1059,6 +1109,27 @@ mod tests {
         };
         let mask = bg.foreground(&test, &keep_holes).unwrap();
         assert_eq!(mask.get_pixel(83, 45)[0], 0);
+        // The hole is a disc of radius 6 (113 pixels).
+        let small_holes = BackgroundOptions {
+            max_hole_area: Some(60),
+            ..Default::default()
+        };
+        assert_eq!(
+            bg.foreground(&test, &small_holes)
+                .unwrap()
+                .get_pixel(83, 45)[0],
+            0
+        );
+        let large_holes = BackgroundOptions {
+            max_hole_area: Some(200),
+            ..Default::default()
+        };
+        assert_eq!(
+            bg.foreground(&test, &large_holes)
+                .unwrap()
+                .get_pixel(83, 45)[0],
+            255
+        );
     }
 
     #[test]
@@ -1092,7 +1163,10 @@ mod tests {
         );
         assert!(e.to_string().contains("frame 1"));
         let e = Background::estimate(&[&a, &a], Some(&[&m]), &options).unwrap_err();
-        assert_eq!(e.to_string(), "1 exclusion masks for 2 frames: one mask per frame");
+        assert_eq!(
+            e.to_string(),
+            "1 exclusion masks for 2 frames: one mask per frame"
+        );
         let small = GrayImage::new(2, 2);
         let e = Background::estimate(&[&a, &a], Some(&[&m, &small]), &options).unwrap_err();
         assert!(matches!(e, BackgroundError::ExcludeSize { index: 1, .. }));
