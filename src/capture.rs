@@ -780,6 +780,18 @@ impl Capture {
             .collect()
     }
 
+    /// Decodes the image of camera `cam` (calibration index) in `frame`.
+    pub fn load_image(&self, cam: usize, frame: &str) -> Result<RgbImage, CaptureError> {
+        let index = self.frame_index(frame)?;
+        if cam >= self.image_dirs.len() {
+            return Err(CaptureError::UnknownFrame {
+                path: self.root.clone(),
+                frame: format!("{frame} of camera {cam}"),
+            });
+        }
+        Ok(decode(&self.image_path(cam, index))?.to_rgb8())
+    }
+
     /// Decodes the images of `frame` only, in calibration order.
     pub fn load_images(&self, frame: &str) -> Result<Vec<RgbImage>, CaptureError> {
         let index = self.frame_index(frame)?;

@@ -29,6 +29,8 @@ use super::progress;
 pub enum Contours {
     Masks,
     Images,
+    /// Masks by background subtraction around a first fit from the keypoints.
+    Background,
     None,
 }
 
@@ -206,6 +208,15 @@ fn options(args: &CaptureArgs, capture: &Capture, model: &Model) -> anyhow::Resu
             SilhouetteSource::Masks
         }
         Some(Contours::Images) => SilhouetteSource::Images,
+        Some(Contours::Background) => {
+            anyhow::ensure!(
+                !capture.has_masks() || args.ignore_masks,
+                "{}: --contours background, but the capture has masks/ already; use them (--contours masks) or add --ignore-masks",
+                args.capture.display()
+            );
+            ev.use_masks = true;
+            SilhouetteSource::Masks
+        }
         Some(Contours::None) => SilhouetteSource::None,
         None if masked => SilhouetteSource::Masks,
         None => SilhouetteSource::Images,
@@ -488,7 +499,7 @@ fn run_record(args: &CaptureArgs, fps: f64) -> serde_json::Value {
             "model": args.model.display().to_string(),
             "up": Axis::from(args.up).letter().to_string(),
             "frames": args.frames,
-            "contours": args.contours.map(|c| match c { Contours::Masks => "masks", Contours::Images => "images", Contours::None => "none" }),
+            "contours": args.contours.map(|c| match c { Contours::Masks => "masks", Contours::Images => "images", Contours::Background => "background", Contours::None => "none" }),
             "ignore_masks": args.ignore_masks,
             "init": args.init.as_ref().map(|p| p.display().to_string()),
             "auto_init": args.auto_init,
@@ -574,6 +585,11 @@ pub fn run(args: CaptureArgs) -> anyhow::Result<()> {
     if args.resume {
         options.resume = Some(checkpoint_to_resume(&args, &info.run)?);
     }
+    let capture = if args.contours == Some(Contours::Background) {
+        background_pass(&args, capture, &model, &options)?
+    } else {
+        capture
+    };
     let quiet = args.quiet;
     let partial = Arc::new(Mutex::new(Partial {
         dir: args.output.clone(),
@@ -771,4 +787,79 @@ fn report(model: &Model, result: &Reconstruction) {
         result.timings.per_frame(result.frames.len()),
         result.timings.total_s
     );
+}
+
+/// `--contours background`: a first fit from the other cues (the keypoints), the
+/// masks by background subtraction around it (OUT/masks/), and the capture with them.
+fn background_pass(
+    args: &CaptureArgs,
+    capture: Capture,
+    model: &Model,
+    options: &CaptureOptions,
+) -> anyhow::Result<Capture> {
+    use softcap::pipeline::masks::{MaskOptions, background_masks};
+    let mut first = options.clone();
+    first.evidence.silhouettes = SilhouetteSource::None;
+    first.evidence.use_masks = false;
+    first.global = None;
+    first.resume = None;
+    let t = Instant::now();
+    let mut bar: Option<ProgressBar> = None;
+    let first_fit = reconstruct(&capture, model, &first, &mut |p| {
+        if let Progress::Stage { stage, steps } = p {
+            if let Some(b) = bar.take() {
+                b.finish_and_clear();
+            }
+            bar = Some(progress::bar(
+                args.quiet,
+                &format!("first fit: {stage}"),
+                steps,
+            ));
+        } else if let (Progress::Step { .. }, Some(b)) = (p, &bar) {
+            b.inc(1);
+        }
+    })
+    .with_context(|| {
+        format!(
+            "{}: the first fit for --contours background (from the keypoints or init.json)",
+            args.capture.display()
+        )
+    })?;
+    if let Some(b) = bar.take() {
+        b.finish_and_clear();
+    }
+    let fit_s = t.elapsed().as_secs_f64();
+    let frames: Vec<(String, softcap::pose::Pose)> = first_fit
+        .frames
+        .iter()
+        .map(|f| (f.name.clone(), f.pose.clone()))
+        .collect();
+    let dir = args.output.join("masks");
+    let t = Instant::now();
+    let b = progress::bar(
+        args.quiet,
+        "background masks",
+        frames.len() * capture.calibration().len(),
+    );
+    background_masks(
+        &capture,
+        model,
+        &frames,
+        &first_fit.shape,
+        &dir,
+        &MaskOptions::default(),
+        &mut |_, _, _| b.inc(1),
+    )?;
+    b.finish_and_clear();
+    progress::note(
+        args.quiet,
+        None,
+        &format!(
+            "silhouettes: masks by background subtraction in {} ({:.2} s a frame for the first fit, {:.2} s for the masks)",
+            dir.display(),
+            fit_s / frames.len().max(1) as f64,
+            t.elapsed().as_secs_f64() / frames.len().max(1) as f64
+        ),
+    );
+    Ok(capture.with_masks(&dir))
 }

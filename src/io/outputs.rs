@@ -77,7 +77,7 @@ impl Default for OutputOptions {
 
 /// The files of the output folder that [`write_outputs`] owns (relative paths): what
 /// an earlier run left and a new run with `--overwrite` replaces.
-pub const OWNED: [&str; 12] = [
+pub const OWNED: [&str; 13] = [
     "result.json",
     "checkpoint.json",
     "poses",
@@ -90,6 +90,7 @@ pub const OWNED: [&str; 12] = [
     "overlays",
     "report.html",
     "thumbnails",
+    "masks",
 ];
 
 /// Writes every output of `reconstruction` into `dir` (module documentation);

@@ -24,6 +24,7 @@ pub mod detections;
 pub mod evaluate;
 pub mod evidence;
 pub mod init;
+pub mod masks;
 pub mod quality;
 pub mod reference;
 pub mod resume;
