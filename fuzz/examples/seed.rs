@@ -1,13 +1,15 @@
 //! Writes the seed corpus of every fuzz target under the folder given as the only
 //! argument (`fuzz/seed.sh` runs it): small valid files made with softcap's own
 //! writers, plus hand-written variants the writers never produce (ASCII and
-//! big-endian PLY, big-endian PFM, list-style calibration names).
+//! big-endian PLY, big-endian PFM, list-style calibration names), and the Qualisys and
+//! Pose2Sim calibrations of the same cameras, which softcap reads but does not write.
 
 use std::path::{Path, PathBuf};
 
 use image::ImageEncoder;
 use nalgebra::{Point3, Vector3};
 use softcap::calib::{Calibration, NamedCamera, extrinsics_text, intrinsics_text};
+use softcap::camera::Camera;
 use softcap::io::pfm::{FloatMap, write_pfm};
 use softcap::io::ply::{write_mesh, write_points};
 use softcap::io::pose::pose_to_json;
@@ -20,6 +22,90 @@ fn put(root: &Path, target: &str, name: &str, bytes: &[u8]) {
     let dir = root.join(target);
     std::fs::create_dir_all(&dir).expect("the corpus folder is writable");
     std::fs::write(dir.join(name), bytes).expect("the corpus folder is writable");
+}
+
+/// A Qualisys `.qca.txt` of `cameras` (the conventions of `softcap::calib::qualisys`,
+/// inverted); the last camera is inactive and has no `<fov_video>`.
+fn qualisys(cameras: &[(String, Camera)], size: (u32, u32)) -> String {
+    let mut out = String::from(
+        "<?xml version='1.0' encoding='ASCII'?>\n<calibration type=\"regular\">\n  <cameras>\n",
+    );
+    for (i, (name, cam)) in cameras.iter().enumerate() {
+        let last = i + 1 == cameras.len();
+        let k = cam.k();
+        let d = cam.distortion();
+        let r = cam.rotation().matrix();
+        let c = cam.centre().coords * 1000.0;
+        out += &format!(
+            "    <camera active=\"{}\" serial=\"{name}\" model=\"none\">\n",
+            if last { 0 } else { 1 }
+        );
+        if !last {
+            out += &format!(
+                "      <fov_video bottom=\"{}\" left=\"0\" right=\"{}\" top=\"0\"/>\n",
+                size.1 - 1,
+                size.0 - 1
+            );
+        }
+        out += "      <transform";
+        for row in 0..3 {
+            let sign = if row == 0 { 1.0 } else { -1.0 };
+            for col in 0..3 {
+                out += &format!(" r{}{}=\"{}\"", row + 1, col + 1, sign * r[(row, col)]);
+            }
+        }
+        out += &format!(" x=\"{}\" y=\"{}\" z=\"{}\"/>\n", c.x, c.y, c.z);
+        out += &format!(
+            "      <intrinsic centerPointU=\"{}\" centerPointV=\"{}\" focalLengthU=\"{}\" focalLengthV=\"{}\" radialDistortion1=\"{}\" radialDistortion2=\"{}\" radialDistortion3=\"{}\" sensorMaxU=\"{}\" sensorMaxV=\"{}\" sensorMinU=\"0\" sensorMinV=\"0\" skew=\"0\" tangentalDistortion1=\"{}\" tangentalDistortion2=\"{}\"/>\n    </camera>\n",
+            k[(0, 2)] * 64.0,
+            k[(1, 2)] * 64.0,
+            k[(0, 0)] * 64.0,
+            k[(1, 1)] * 64.0,
+            d[0],
+            d[1],
+            d[4],
+            (size.0 - 1) * 64,
+            (size.1 - 1) * 64,
+            d[2],
+            d[3],
+        );
+    }
+    out + "  </cameras>\n</calibration>\n"
+}
+
+/// A Pose2Sim `Calib.toml` of `cameras`, with a `[metadata]` table; the last camera
+/// has no `name` or `size` and five distortion coefficients.
+fn pose2sim(cameras: &[(String, Camera)], size: (u32, u32)) -> String {
+    let mut out = String::new();
+    for (i, (name, cam)) in cameras.iter().enumerate() {
+        let last = i + 1 == cameras.len();
+        let k = cam.k();
+        let d = cam.distortion();
+        let r = cam.rotation().scaled_axis();
+        let t = cam.translation();
+        out += &format!("[int_cam{name}_img]\n");
+        if !last {
+            out += &format!(
+                "name = \"cam_{name}\"\nsize = [ {}.0, {}.0]\n",
+                size.0, size.1
+            );
+        }
+        out += &format!(
+            "matrix = [ [ {:?}, 0.0, {:?}], [ 0.0, {:?}, {:?}], [ 0.0, 0.0, 1.0]]\n",
+            k[(0, 0)],
+            k[(0, 2)],
+            k[(1, 1)],
+            k[(1, 2)]
+        );
+        let n = if last { 5 } else { 4 };
+        let dist: Vec<String> = d[..n].iter().map(|v| format!("{v:?}")).collect();
+        out += &format!("distortions = [ {}]\n", dist.join(", "));
+        out += &format!(
+            "rotation = [ {:?}, {:?}, {:?}]\ntranslation = [ {:?}, {:?}, {:?}]\nfisheye = false\n\n",
+            r.x, r.y, r.z, t.x, t.y, t.z
+        );
+    }
+    out + "[metadata]\nadjusted = false\nerror = 0.0\n"
 }
 
 fn main() {
@@ -64,6 +150,33 @@ fn main() {
         "calib_yaml",
         "listed.yml",
         b"%YAML:1.0\n---\nnames: [ \"a\", 'b' ] # two\nK_a: !!opencv-matrix\n   rows: 3\n   cols: 3\n   dt: d\n   data: [ 700., 0., 320.,\n       0., 700., 240., 0., 0., 1. ]\ndist_a: !!opencv-matrix\n   rows: 5\n   cols: 1\n   dt: d\n   data: [ 0.1, -0.01, 0., 0., 0. ]\nK_b:\n   rows: 3\n   cols: 3\n   dt: d\n   data: [ 700., 0., 320., 0., 700., 240., 0., 0., 1. ]\nR_a: !!opencv-matrix\n   rows: 3\n   cols: 1\n   dt: d\n   data: [ 0., 0.1, 0. ]\nT_a: !!opencv-matrix\n   rows: 1\n   cols: 3\n   dt: d\n   data: [ 0., 0., 3. ]\nR_b: !!opencv-matrix\n   rows: 1\n   cols: 3\n   dt: d\n   data: [ 0., 0., 0. ]\nT_b: !!opencv-matrix\n   rows: 3\n   cols: 1\n   dt: d\n   data: [ 0.5, 0., 3. ]\n",
+    );
+
+    // Qualisys and Pose2Sim: three cameras of the synthetic ring, 480 × 640 pixels,
+    // with some lens distortion.
+    let dist = [-0.05, 0.1, 0.001, -0.0005, 0.01];
+    let ring: Vec<(String, Camera)> =
+        softcap::synthetic::ring_cameras(3, 3.0, 0.5, Point3::new(0.0, 0.9, 0.0))
+            .expect("the ring cameras are valid")
+            .into_iter()
+            .enumerate()
+            .map(|(i, c)| {
+                let c = Camera::new(*c.k(), dist, *c.rotation(), *c.translation())
+                    .expect("the ring cameras are valid");
+                (format!("{:02}", i + 1), c)
+            })
+            .collect();
+    put(
+        &root,
+        "calib_qualisys",
+        "Calib.qca.txt",
+        qualisys(&ring, (480, 640)).as_bytes(),
+    );
+    put(
+        &root,
+        "calib_pose2sim",
+        "Calib.toml",
+        pose2sim(&ring, (480, 640)).as_bytes(),
     );
 
     // PLY: binary little-endian from the writers, ASCII and big-endian by hand.
