@@ -304,6 +304,25 @@ pub fn camera_key(name: &str) -> String {
     key
 }
 
+/// Why `name` cannot name a camera read from a Qualisys or Pose2Sim file, if it cannot:
+/// it becomes the camera's `images/<name>/` folder and its `K_<name>`, … keys of
+/// `intri.yml` and `extri.yml`, whose keys OpenCV limits to letters, digits, `_`, `-`.
+fn bad_camera_name(name: &str) -> Option<String> {
+    if name.is_empty() {
+        Some("an empty camera name".into())
+    } else if !name
+        .chars()
+        .all(|c| c.is_ascii_alphanumeric() || c == '_' || c == '-')
+    {
+        Some(format!(
+            "camera name `{}`: use letters, digits, `_` and `-` only (the name becomes the camera's images/<camera>/ folder and its keys in intri.yml and extri.yml)",
+            name.escape_debug()
+        ))
+    } else {
+        None
+    }
+}
+
 /// Reads the calibration in one file, by its name: `*.qca.txt` or `*.qca` is Qualisys
 /// ([`read_qualisys`]), `*.toml` Pose2Sim ([`read_pose2sim`]); any other name is refused
 /// with [`CalibError::UnknownFormat`].
@@ -932,6 +951,14 @@ mod tests {
         for name in ["x.qca.txt", "X.QCA", "Calib.toml"] {
             let err = read_calibration_file(Path::new(name)).unwrap_err();
             assert!(matches!(err, CalibError::Io(_)), "{name}: {err}");
+        }
+    }
+
+    #[test]
+    fn camera_names_must_be_folder_names_and_opencv_keys() {
+        assert_eq!(bad_camera_name("cam_01-b"), None);
+        for name in ["", "a b", "a/b", "../x", "a:b", "a\"b", "ç"] {
+            assert!(bad_camera_name(name).is_some(), "{name}");
         }
     }
 }

@@ -90,13 +90,22 @@ pub fn parse_pose2sim(text: &str, path: &Path) -> Result<Calibration, CalibError
             camera: key.get_ref().to_string(),
             section: key.span(),
         };
-        let name = match table.get("name") {
+        let (name, name_at) = match table.get("name") {
             Some(v) => match v.get_ref().as_str() {
-                Some(s) if !s.trim().is_empty() => s.to_string(),
-                _ => return Err(ctx.bad(v, "name", "expected the camera's name as a string")),
+                Some(s) => (s.to_string(), v.span()),
+                None => return Err(ctx.bad(v, "name", "expected the camera's name as a string")),
             },
-            None => ctx.camera.clone(),
+            None => (ctx.camera.clone(), key.span()),
         };
+        if let Some(message) = super::bad_camera_name(&name) {
+            return Err(CalibError::CameraField {
+                path: path.to_path_buf(),
+                line: line(name_at.start),
+                camera: ctx.camera.clone(),
+                field: "name".into(),
+                message,
+            });
+        }
         ctx.camera = name.clone();
         if let Some(i) = cameras.iter().position(|c| c.name == name) {
             return Err(ctx.bad(
@@ -130,7 +139,7 @@ pub fn parse_pose2sim(text: &str, path: &Path) -> Result<Calibration, CalibError
             None => None,
             Some(v) => {
                 let s = ctx.numbers(table, "size", &[2])?;
-                let whole = |v: f64| v >= 1.0 && v <= MAX_IMAGE_SIDE && v.fract() == 0.0;
+                let whole = |v: f64| (1.0..=MAX_IMAGE_SIDE).contains(&v) && v.fract() == 0.0;
                 if !(whole(s[0]) && whole(s[1])) {
                     return Err(ctx.bad(
                         v,
@@ -361,6 +370,14 @@ mod tests {
             (
                 TWO.replace("[a]", "[a]\nname = \"cam_02\""),
                 "Calib.toml:10: camera `cam_02`: `name`: camera name used twice (first at line 1)",
+            ),
+            (
+                TWO.replace("name = \"cam_02\"", "name = \"cam 02\""),
+                "Calib.toml:2: camera `b`: `name`: camera name `cam 02`: use letters, digits",
+            ),
+            (
+                TWO.replace("[a]", "[\"a.b\"]"),
+                "Calib.toml:10: camera `a.b`: `name`: camera name `a.b`: use letters",
             ),
             (
                 TWO.replace("name = \"cam_02\"", "name = 2"),

@@ -114,8 +114,8 @@ pub fn parse_qualisys(text: &str, path: &Path) -> Result<Calibration, CalibError
             camera: serial.to_string(),
             ..ctx
         };
-        if serial.trim().is_empty() {
-            return Err(ctx.bad(node, "serial", "an empty camera name".into()));
+        if let Some(message) = super::bad_camera_name(serial) {
+            return Err(ctx.bad(node, "serial", message));
         }
         match node.attribute("active").map(str::trim) {
             None | Some("1") | Some("true") => {}
@@ -233,7 +233,7 @@ fn field_name(node: Node, attribute: &str) -> String {
 /// One image side from an inclusive pixel range, when it is a whole, positive count.
 fn side(first: f64, last: f64) -> Option<u32> {
     let n = last - first + 1.0;
-    (n >= 1.0 && n <= MAX_IMAGE_SIDE && n.fract() == 0.0).then_some(n as u32)
+    ((1.0..=MAX_IMAGE_SIDE).contains(&n) && n.fract() == 0.0).then_some(n as u32)
 }
 
 fn camera(ctx: &Ctx, node: Node) -> Result<(Camera, Option<(u32, u32)>), CalibError> {
@@ -465,6 +465,10 @@ mod tests {
             (
                 ONE.replace(r#"serial="c1""#, ""),
                 "c.qca.txt:4: camera `#1`: `<camera> serial`: missing attribute `serial`",
+            ),
+            (
+                ONE.replace(r#"serial="c1""#, r#"serial="c 1""#),
+                "`<camera> serial`: camera name `c 1`: use letters, digits",
             ),
             (
                 ONE.replace(r#"active="0" serial="c2""#, r#"serial="c1""#),
