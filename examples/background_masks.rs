@@ -276,7 +276,7 @@ fn main() -> Result<()> {
         cameras.push(input.to_path_buf());
     }
     println!(
-        "camera  size  samples  estimate_s  foreground_ms(median/mean)  noise(median σ R,G,B)  unknown_px"
+        "camera  size  samples  estimate_s  foreground_ms(median/mean)  median spread R,G,B  unknown_px"
     );
     for camera in &cameras {
         let files = frames_in(camera)?;
@@ -330,19 +330,7 @@ fn main() -> Result<()> {
         bg_image.save(out.join("background.png"))?;
         let unknown = background.unknown();
         unknown.save(out.join("unknown.png"))?;
-        let noise = {
-            // The spread is not public; estimate the typical noise level from the
-            // median absolute difference of two sampled frames instead.
-            let a = load(&files[0])?;
-            let b = load(&files[files.len() / 2])?;
-            let mut d: [Vec<f64>; 3] = Default::default();
-            for (p, q) in a.pixels().zip(b.pixels()).step_by(97) {
-                for c in 0..3 {
-                    d[c].push((p[c] as f64 - q[c] as f64).abs());
-                }
-            }
-            d.map(|mut v| median(&mut v) * 1.4826 / 2f64.sqrt())
-        };
+        let noise = background.median_spread();
         let wanted = overlays
             .clone()
             .unwrap_or_else(|| vec![0, files.len() / 2, files.len() - 1]);

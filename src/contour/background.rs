@@ -418,35 +418,33 @@ impl Background {
         let (rw, rh) = reduced_frames[0].dimensions();
         let n = reduced_frames.len();
         let min_samples = options.min_samples.clamp(1, n);
-        let rows: Vec<(Vec<[f32; 3]>, Vec<[f32; 3]>, Vec<bool>)> = (0..rh)
-            .into_par_iter()
-            .map(|y| {
-                let mut med = Vec::with_capacity(rw as usize);
-                let mut spr = Vec::with_capacity(rw as usize);
-                let mut unk = Vec::with_capacity(rw as usize);
+        let len = rw as usize * rh as usize;
+        let mut median = vec![[0.0f32; 3]; len];
+        let mut spread = vec![[0.0f32; 3]; len];
+        let mut unknown = vec![false; len];
+        median
+            .par_chunks_mut(rw as usize)
+            .zip(spread.par_chunks_mut(rw as usize))
+            .zip(unknown.par_chunks_mut(rw as usize))
+            .enumerate()
+            .for_each(|(y, ((med, spr), unk))| {
                 let mut values = Vec::with_capacity(n);
                 let mut deviations = Vec::with_capacity(n);
                 let stride = 3 * rw as usize;
-                let start = y as usize * stride;
                 let frame_rows: Vec<&[u8]> = reduced_frames
                     .iter()
-                    .map(|im| &im.as_raw()[start..start + stride])
+                    .map(|im| &im.as_raw()[y * stride..(y + 1) * stride])
                     .collect();
                 let mask_rows: Option<Vec<&[u8]>> = reduced_masks.as_ref().map(|ms| {
                     ms.iter()
-                        .map(|m| {
-                            let start = y as usize * rw as usize;
-                            &m.as_raw()[start..start + rw as usize]
-                        })
+                        .map(|m| &m.as_raw()[y * rw as usize..(y + 1) * rw as usize])
                         .collect()
                 });
                 for x in 0..rw as usize {
                     let kept = |k: usize| mask_rows.as_ref().is_none_or(|mr| mr[k][x] == 0);
                     let count = (0..n).filter(|&k| kept(k)).count();
                     let use_all = count < min_samples;
-                    unk.push(use_all);
-                    let mut m = [0.0f32; 3];
-                    let mut s = [0.0f32; 3];
+                    unk[x] = use_all;
                     for c in 0..3 {
                         values.clear();
                         values.extend(
@@ -459,23 +457,11 @@ impl Background {
                         deviations.extend(values.iter().map(|&a| (2 * a).abs_diff(tm)));
                         // Deviations are in half grey levels: twice their median is four
                         // times the MAD.
-                        m[c] = 0.5 * tm as f32;
-                        s[c] = MAD_TO_SIGMA * 0.25 * twice_median(&mut deviations) as f32;
+                        med[x][c] = 0.5 * tm as f32;
+                        spr[x][c] = MAD_TO_SIGMA * 0.25 * twice_median(&mut deviations) as f32;
                     }
-                    med.push(m);
-                    spr.push(s);
                 }
-                (med, spr, unk)
-            })
-            .collect();
-        let mut median = Vec::with_capacity((rw * rh) as usize);
-        let mut spread = Vec::with_capacity((rw * rh) as usize);
-        let mut unknown = Vec::with_capacity((rw * rh) as usize);
-        for (m, s, u) in rows {
-            median.extend(m);
-            spread.extend(s);
-            unknown.extend(u);
-        }
+            });
         Ok(Background {
             size,
             factor: f,
@@ -495,6 +481,17 @@ impl Background {
     /// Full-resolution size (width, height) of the frames.
     pub fn dimensions(&self) -> (u32, u32) {
         self.size
+    }
+
+    /// Per channel, the median over the pixels of the measured spread (1.4826 · MAD, no
+    /// floor): the camera's typical noise, to set [`BackgroundOptions::noise_floor`]
+    /// against.
+    pub fn median_spread(&self) -> [f32; 3] {
+        [0, 1, 2].map(|c| {
+            let mut v: Vec<f32> = self.spread.iter().map(|s| s[c]).collect();
+            let mid = v.len() / 2;
+            *v.select_nth_unstable_by(mid, |a, b| a.total_cmp(b)).1
+        })
     }
 
     /// Number of frames that entered the statistics.
@@ -863,6 +860,11 @@ mod tests {
         let options = BackgroundOptions::default();
         let bg = Background::estimate(&refs(&frames), None, &options).unwrap();
         assert_eq!(bg.sample_count(), 20);
+        // The noise (σ = 3) is measured; the blob and its shadow cover every pixel in at
+        // most 6 of the 20 samples, which inflates the MAD a little.
+        for s in bg.median_spread() {
+            assert!((2.5..3.8).contains(&s), "median spread {s}");
+        }
         assert_eq!(bg.unknown().pixels().filter(|p| p[0] != 0).count(), 0);
         // The background image is the noiseless background within noise.
         let image = bg.image();
