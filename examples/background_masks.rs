@@ -105,6 +105,9 @@ fn overlay(
     })
 }
 
+/// A pixel position (column, row).
+type Pixel = (f64, f64);
+
 /// BODY_25B limbs: keypoint pairs joined by capsules.
 const LIMBS: [(usize, usize); 26] = [
     (5, 7),
@@ -143,13 +146,13 @@ fn keypoint_region(path: &Path, w: u32, h: u32) -> Result<Option<GrayImage>> {
         std::fs::read_to_string(path).with_context(|| format!("reading {}", path.display()))?;
     let json: serde_json::Value = serde_json::from_str(&text)?;
     let people = json["people"].as_array().cloned().unwrap_or_default();
-    let mut best: Option<(f64, Vec<Option<(f64, f64)>>)> = None;
+    let mut best: Option<(f64, Vec<Option<Pixel>>)> = None;
     for person in people {
         let k: Vec<f64> = person["pose_keypoints_2d"]
             .as_array()
             .map(|a| a.iter().filter_map(|v| v.as_f64()).collect())
             .unwrap_or_default();
-        let points: Vec<Option<(f64, f64)>> = k
+        let points: Vec<Option<Pixel>> = k
             .chunks_exact(3)
             .map(|p| (p[2] > 0.2).then_some((p[0], p[1])))
             .collect();
@@ -172,7 +175,7 @@ fn keypoint_region(path: &Path, w: u32, h: u32) -> Result<Option<GrayImage>> {
     let height =
         ys.iter().copied().fold(f64::MIN, f64::max) - ys.iter().copied().fold(f64::MAX, f64::min);
     let r = (0.07 * height).max(10.0);
-    let mut capsules: Vec<((f64, f64), (f64, f64), f64)> = LIMBS
+    let mut capsules: Vec<(Pixel, Pixel, f64)> = LIMBS
         .iter()
         .filter_map(|&(a, b)| Some((points.get(a).copied()??, points.get(b).copied()??, r)))
         .collect();

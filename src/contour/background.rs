@@ -59,9 +59,15 @@
 //!
 //! # Failure modes
 //!
-//! * A body part that never moves (a standing foot) is in the median: it is background,
-//!   and missing from the masks, unless exclusion masks cover it in the frames where it
-//!   is there *and* some frames see the background there (otherwise it is unknown).
+//! * A subject that stays within a small region (balancing, standing, turning on the
+//!   spot) covers its trunk's pixels in most samples: without exclusion masks the trunk
+//!   is background, and where the median holds the body while a frame shows the room, a
+//!   "ghost" is foreground. Exclusion masks are what make such captures work.
+//! * A body part that never moves (a standing foot) is in the median: without exclusion
+//!   masks it is background, missing from the masks. With exclusion masks that cover it
+//!   in every sample it is unknown and found by the inverted test, together with the
+//!   exclusion's margin around it (background that matches its never-changing
+//!   statistics): a blob larger than the part, by up to that margin.
 //! * Body colours like the background's (dark clothes on a dark floor) are background;
 //!   a body part darker than the background with the same hue (black shorts in front of
 //!   a dark grey platform, skin in front of a beige wall) passes for a shadow. Holes
@@ -71,7 +77,7 @@
 //!   foreground; so are reflections and moving objects other than the subject (use
 //!   [`Background::foreground_near`] with a prior).
 //! * A change of exposure, white balance or lighting during the sequence makes large
-//!   regions foreground.
+//!   regions foreground; so does light the subject reflects onto its surroundings.
 //!
 //! Hand-written: no maintained Rust crate estimates background statistics with shadow
 //! handling. The `opencv` crate binds OpenCV's MOG2/KNN subtractors (a C++ library to
@@ -88,7 +94,10 @@ use rayon::prelude::*;
 /// Consistency constant of the MAD: `1.4826 · MAD` estimates σ for Gaussian noise.
 const MAD_TO_SIGMA: f32 = 1.4826;
 
-/// Tunables of [`Background::estimate`] and [`Background::foreground`].
+/// Tunables of [`Background::estimate`] and [`Background::foreground`]. `samples`,
+/// `downsample` and `min_samples` act when the background is estimated (a background
+/// keeps its reduction factor); the others when a frame is classified, so one
+/// background serves several settings.
 #[derive(Debug, Clone)]
 pub struct BackgroundOptions {
     /// At most this many frames enter the statistics, evenly spread over the frames
@@ -111,8 +120,9 @@ pub struct BackgroundOptions {
     /// which the opening cleans up).
     pub threshold: f32,
     /// Noise floor, grey levels (0–255), added in quadrature to every measured spread:
-    /// quantisation and compression noise that samples of a static pixel may not show.
-    /// Default 2.5.
+    /// quantisation and compression noise that samples of a static pixel may not show
+    /// (on compressed 8-bit video the MAD of a static pixel is 0 or 1 grey level, so the
+    /// floor sets the threshold of most pixels). Default 2.5.
     pub noise_floor: f32,
     /// Shadows are told apart from the body. Default true.
     pub shadows: bool,
