@@ -105,6 +105,9 @@ fn overlay(
     })
 }
 
+/// A pixel position (column, row).
+type Pixel = (f64, f64);
+
 /// BODY_25B limbs: keypoint pairs joined by capsules.
 const LIMBS: [(usize, usize); 26] = [
     (5, 7),
@@ -143,13 +146,13 @@ fn keypoint_region(path: &Path, w: u32, h: u32) -> Result<Option<GrayImage>> {
         std::fs::read_to_string(path).with_context(|| format!("reading {}", path.display()))?;
     let json: serde_json::Value = serde_json::from_str(&text)?;
     let people = json["people"].as_array().cloned().unwrap_or_default();
-    let mut best: Option<(f64, Vec<Option<(f64, f64)>>)> = None;
+    let mut best: Option<(f64, Vec<Option<Pixel>>)> = None;
     for person in people {
         let k: Vec<f64> = person["pose_keypoints_2d"]
             .as_array()
             .map(|a| a.iter().filter_map(|v| v.as_f64()).collect())
             .unwrap_or_default();
-        let points: Vec<Option<(f64, f64)>> = k
+        let points: Vec<Option<Pixel>> = k
             .chunks_exact(3)
             .map(|p| (p[2] > 0.2).then_some((p[0], p[1])))
             .collect();
@@ -172,7 +175,7 @@ fn keypoint_region(path: &Path, w: u32, h: u32) -> Result<Option<GrayImage>> {
     let height =
         ys.iter().copied().fold(f64::MIN, f64::max) - ys.iter().copied().fold(f64::MAX, f64::min);
     let r = (0.07 * height).max(10.0);
-    let mut capsules: Vec<((f64, f64), (f64, f64), f64)> = LIMBS
+    let mut capsules: Vec<(Pixel, Pixel, f64)> = LIMBS
         .iter()
         .filter_map(|&(a, b)| Some((points.get(a).copied()??, points.get(b).copied()??, r)))
         .collect();
@@ -276,7 +279,7 @@ fn main() -> Result<()> {
         cameras.push(input.to_path_buf());
     }
     println!(
-        "camera  size  samples  estimate_s  foreground_ms(median/mean)  noise(median σ R,G,B)  unknown_px"
+        "camera  size  samples  estimate_s  foreground_ms(median/mean)  median spread R,G,B  unknown_px"
     );
     for camera in &cameras {
         let files = frames_in(camera)?;
@@ -330,19 +333,7 @@ fn main() -> Result<()> {
         bg_image.save(out.join("background.png"))?;
         let unknown = background.unknown();
         unknown.save(out.join("unknown.png"))?;
-        let noise = {
-            // The spread is not public; estimate the typical noise level from the
-            // median absolute difference of two sampled frames instead.
-            let a = load(&files[0])?;
-            let b = load(&files[files.len() / 2])?;
-            let mut d: [Vec<f64>; 3] = Default::default();
-            for (p, q) in a.pixels().zip(b.pixels()).step_by(97) {
-                for c in 0..3 {
-                    d[c].push((p[c] as f64 - q[c] as f64).abs());
-                }
-            }
-            d.map(|mut v| median(&mut v) * 1.4826 / 2f64.sqrt())
-        };
+        let noise = background.median_spread();
         let wanted = overlays
             .clone()
             .unwrap_or_else(|| vec![0, files.len() / 2, files.len() - 1]);

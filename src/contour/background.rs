@@ -59,9 +59,15 @@
 //!
 //! # Failure modes
 //!
-//! * A body part that never moves (a standing foot) is in the median: it is background,
-//!   and missing from the masks, unless exclusion masks cover it in the frames where it
-//!   is there *and* some frames see the background there (otherwise it is unknown).
+//! * A subject that stays within a small region (balancing, standing, turning on the
+//!   spot) covers its trunk's pixels in most samples: without exclusion masks the trunk
+//!   is background, and where the median holds the body while a frame shows the room, a
+//!   "ghost" is foreground. Exclusion masks are what make such captures work.
+//! * A body part that never moves (a standing foot) is in the median: without exclusion
+//!   masks it is background, missing from the masks. With exclusion masks that cover it
+//!   in every sample it is unknown and found by the inverted test, together with the
+//!   exclusion's margin around it (background that matches its never-changing
+//!   statistics): a blob larger than the part, by up to that margin.
 //! * Body colours like the background's (dark clothes on a dark floor) are background;
 //!   a body part darker than the background with the same hue (black shorts in front of
 //!   a dark grey platform, skin in front of a beige wall) passes for a shadow. Holes
@@ -71,7 +77,7 @@
 //!   foreground; so are reflections and moving objects other than the subject (use
 //!   [`Background::foreground_near`] with a prior).
 //! * A change of exposure, white balance or lighting during the sequence makes large
-//!   regions foreground.
+//!   regions foreground; so does light the subject reflects onto its surroundings.
 //!
 //! Hand-written: no maintained Rust crate estimates background statistics with shadow
 //! handling. The `opencv` crate binds OpenCV's MOG2/KNN subtractors (a C++ library to
@@ -88,7 +94,10 @@ use rayon::prelude::*;
 /// Consistency constant of the MAD: `1.4826 · MAD` estimates σ for Gaussian noise.
 const MAD_TO_SIGMA: f32 = 1.4826;
 
-/// Tunables of [`Background::estimate`] and [`Background::foreground`].
+/// Tunables of [`Background::estimate`] and [`Background::foreground`]. `samples`,
+/// `downsample` and `min_samples` act when the background is estimated (a background
+/// keeps its reduction factor); the others when a frame is classified, so one
+/// background serves several settings.
 #[derive(Debug, Clone)]
 pub struct BackgroundOptions {
     /// At most this many frames enter the statistics, evenly spread over the frames
@@ -111,8 +120,9 @@ pub struct BackgroundOptions {
     /// which the opening cleans up).
     pub threshold: f32,
     /// Noise floor, grey levels (0–255), added in quadrature to every measured spread:
-    /// quantisation and compression noise that samples of a static pixel may not show.
-    /// Default 2.5.
+    /// quantisation and compression noise that samples of a static pixel may not show
+    /// (on compressed 8-bit video the MAD of a static pixel is 0 or 1 grey level, so the
+    /// floor sets the threshold of most pixels). Default 2.5.
     pub noise_floor: f32,
     /// Shadows are told apart from the body. Default true.
     pub shadows: bool,
@@ -418,35 +428,33 @@ impl Background {
         let (rw, rh) = reduced_frames[0].dimensions();
         let n = reduced_frames.len();
         let min_samples = options.min_samples.clamp(1, n);
-        let rows: Vec<(Vec<[f32; 3]>, Vec<[f32; 3]>, Vec<bool>)> = (0..rh)
-            .into_par_iter()
-            .map(|y| {
-                let mut med = Vec::with_capacity(rw as usize);
-                let mut spr = Vec::with_capacity(rw as usize);
-                let mut unk = Vec::with_capacity(rw as usize);
+        let len = rw as usize * rh as usize;
+        let mut median = vec![[0.0f32; 3]; len];
+        let mut spread = vec![[0.0f32; 3]; len];
+        let mut unknown = vec![false; len];
+        median
+            .par_chunks_mut(rw as usize)
+            .zip(spread.par_chunks_mut(rw as usize))
+            .zip(unknown.par_chunks_mut(rw as usize))
+            .enumerate()
+            .for_each(|(y, ((med, spr), unk))| {
                 let mut values = Vec::with_capacity(n);
                 let mut deviations = Vec::with_capacity(n);
                 let stride = 3 * rw as usize;
-                let start = y as usize * stride;
                 let frame_rows: Vec<&[u8]> = reduced_frames
                     .iter()
-                    .map(|im| &im.as_raw()[start..start + stride])
+                    .map(|im| &im.as_raw()[y * stride..(y + 1) * stride])
                     .collect();
                 let mask_rows: Option<Vec<&[u8]>> = reduced_masks.as_ref().map(|ms| {
                     ms.iter()
-                        .map(|m| {
-                            let start = y as usize * rw as usize;
-                            &m.as_raw()[start..start + rw as usize]
-                        })
+                        .map(|m| &m.as_raw()[y * rw as usize..(y + 1) * rw as usize])
                         .collect()
                 });
                 for x in 0..rw as usize {
                     let kept = |k: usize| mask_rows.as_ref().is_none_or(|mr| mr[k][x] == 0);
                     let count = (0..n).filter(|&k| kept(k)).count();
                     let use_all = count < min_samples;
-                    unk.push(use_all);
-                    let mut m = [0.0f32; 3];
-                    let mut s = [0.0f32; 3];
+                    unk[x] = use_all;
                     for c in 0..3 {
                         values.clear();
                         values.extend(
@@ -459,23 +467,11 @@ impl Background {
                         deviations.extend(values.iter().map(|&a| (2 * a).abs_diff(tm)));
                         // Deviations are in half grey levels: twice their median is four
                         // times the MAD.
-                        m[c] = 0.5 * tm as f32;
-                        s[c] = MAD_TO_SIGMA * 0.25 * twice_median(&mut deviations) as f32;
+                        med[x][c] = 0.5 * tm as f32;
+                        spr[x][c] = MAD_TO_SIGMA * 0.25 * twice_median(&mut deviations) as f32;
                     }
-                    med.push(m);
-                    spr.push(s);
                 }
-                (med, spr, unk)
-            })
-            .collect();
-        let mut median = Vec::with_capacity((rw * rh) as usize);
-        let mut spread = Vec::with_capacity((rw * rh) as usize);
-        let mut unknown = Vec::with_capacity((rw * rh) as usize);
-        for (m, s, u) in rows {
-            median.extend(m);
-            spread.extend(s);
-            unknown.extend(u);
-        }
+            });
         Ok(Background {
             size,
             factor: f,
@@ -495,6 +491,17 @@ impl Background {
     /// Full-resolution size (width, height) of the frames.
     pub fn dimensions(&self) -> (u32, u32) {
         self.size
+    }
+
+    /// Per channel, the median over the pixels of the measured spread (1.4826 · MAD, no
+    /// floor): the camera's typical noise, to set [`BackgroundOptions::noise_floor`]
+    /// against.
+    pub fn median_spread(&self) -> [f32; 3] {
+        [0, 1, 2].map(|c| {
+            let mut v: Vec<f32> = self.spread.iter().map(|s| s[c]).collect();
+            let mid = v.len() / 2;
+            *v.select_nth_unstable_by(mid, |a, b| a.total_cmp(b)).1
+        })
     }
 
     /// Number of frames that entered the statistics.
@@ -863,6 +870,11 @@ mod tests {
         let options = BackgroundOptions::default();
         let bg = Background::estimate(&refs(&frames), None, &options).unwrap();
         assert_eq!(bg.sample_count(), 20);
+        // The noise (σ = 3) is measured; the blob and its shadow cover every pixel in at
+        // most 6 of the 20 samples, which inflates the MAD a little.
+        for s in bg.median_spread() {
+            assert!((2.5..3.8).contains(&s), "median spread {s}");
+        }
         assert_eq!(bg.unknown().pixels().filter(|p| p[0] != 0).count(), 0);
         // The background image is the noiseless background within noise.
         let image = bg.image();
