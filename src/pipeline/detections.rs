@@ -12,7 +12,8 @@
 //!   percent of the image height of its projection) is the subject — the person the
 //!   views agree on. In every later frame each view's subject is the person nearest to
 //!   the projection of the previous frame's triangulated subject, so it is kept across
-//!   frames; a view with nobody near it has no subject in that frame.
+//!   frames; a view with nobody near it has no subject in that frame, and a frame where
+//!   fewer than two views keep it is chosen afresh, as the first was.
 //! * **Left/right swaps**: detectors confuse a person's left and right (seen from behind,
 //!   or where the legs cross). Each mirror pair of keypoints (`LKnee`/`RKnee`) of a view
 //!   is assigned the way that lies nearer to a reference — the triangulated subject's
@@ -367,11 +368,25 @@ impl Detections {
         };
         let mut previous: Option<Vec<Option<Point3<f64>>>> = None;
         for people in &raw {
-            let chosen = match &previous {
-                Some(skeleton) => Some(out.follow(people, skeleton)),
-                None => out.first_subject(people),
-            };
-            let chosen = chosen.unwrap_or_else(|| vec![None; out.cameras.len()]);
+            // Followed from the previous frame; found afresh when that finds it in fewer
+            // than two views (the first frame, or after the subject was lost).
+            let chosen = previous
+                .as_ref()
+                .map(|skeleton| out.follow(people, skeleton))
+                .filter(|c| c.iter().flatten().count() >= 2)
+                .or_else(|| out.first_subject(people));
+            let mut chosen = chosen.unwrap_or_else(|| vec![None; out.cameras.len()]);
+            // A view that lost it looks again, near this frame's triangulation.
+            if chosen.iter().any(Option::is_none) {
+                let skeleton = out.triangulate(&chosen);
+                if skeleton.iter().flatten().count() >= 4 {
+                    for (v, slot) in chosen.iter_mut().enumerate() {
+                        if slot.is_none() {
+                            *slot = out.nearest(v, &people[v], &skeleton, out.options.agree);
+                        }
+                    }
+                }
+            }
             let skeleton = out.triangulate(&chosen);
             let seen = skeleton.iter().flatten().count();
             if seen >= 4 {
@@ -553,18 +568,28 @@ impl Detections {
         skeleton: &[Option<Point3<f64>>],
     ) -> Vec<Option<Person>> {
         (0..self.cameras.len())
-            .map(|v| {
-                let reference = self.projected(v, skeleton);
-                let limit = self.options.follow * self.heights[v];
-                people[v]
-                    .iter()
-                    .map(|p| self.unswapped(p, &reference))
-                    .filter_map(|p| Some((self.distance(v, &p, skeleton)?, p)))
-                    .filter(|(d, _)| *d < limit)
-                    .min_by(|a, b| a.0.total_cmp(&b.0))
-                    .map(|(_, p)| p)
-            })
+            .map(|v| self.nearest(v, &people[v], skeleton, self.options.follow))
             .collect()
+    }
+
+    /// The person of view `v` nearest to `skeleton`'s projection, within `tolerance`
+    /// of the image height, its mirror pairs assigned the nearer way.
+    fn nearest(
+        &self,
+        v: usize,
+        people: &[Person],
+        skeleton: &[Option<Point3<f64>>],
+        tolerance: f64,
+    ) -> Option<Person> {
+        let reference = self.projected(v, skeleton);
+        let limit = tolerance * self.heights[v];
+        people
+            .iter()
+            .map(|p| self.unswapped(p, &reference))
+            .filter_map(|p| Some((self.distance(v, &p, skeleton)?, p)))
+            .filter(|(d, _)| *d < limit)
+            .min_by(|a, b| a.0.total_cmp(&b.0))
+            .map(|(_, p)| p)
     }
 
     /// The subject of a frame without a previous one: the pair of people in two views

@@ -161,7 +161,8 @@ impl std::str::FromStr for Axes {
 }
 
 impl Axes {
-    fn world(&self, p: &Point3<f64>, scale: f64) -> Point3<f64> {
+    /// A file point `p` (in file units, `scale` metres each) in the world frame.
+    pub fn world(&self, p: &Point3<f64>, scale: f64) -> Point3<f64> {
         let c = |k: usize| p[self.0[k].0] * self.0[k].1 * scale;
         Point3::new(c(0), c(1), c(2))
     }
