@@ -93,7 +93,9 @@ pub enum CaptureError {
         example: String,
     },
     /// A video of a camera the calibration does not have.
-    #[error("{path}: no camera of this name in {calibration} (cameras: {cameras}); calibrate it, or move the video out of videos/")]
+    #[error(
+        "{path}: no camera of this name in {calibration} (cameras: {cameras}); calibrate it, or move the video out of videos/"
+    )]
     UncalibratedVideo {
         path: PathBuf,
         calibration: PathBuf,
@@ -608,10 +610,9 @@ impl Capture {
                 let listed = list_images(&dir)?;
                 (dir, listed, None)
             } else if let Some(video) = named(&video_files, &name, true) {
-                let extracted = crate::video::extract_to_cache(&video, &mut |d, t| {
-                    progress(&video, d, t)
-                })
-                .map_err(|e| CaptureError::Video(Box::new(e)))?;
+                let extracted =
+                    crate::video::extract_to_cache(&video, &mut |d, t| progress(&video, d, t))
+                        .map_err(|e| CaptureError::Video(Box::new(e)))?;
                 let count = extracted.frame_count();
                 match &reference_video {
                     None => reference_video = Some((video.clone(), count)),

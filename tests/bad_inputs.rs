@@ -134,6 +134,88 @@ fn remove_line(path: &Path, what: &str) {
 
 fn nothing(_: &Path) {}
 
+/// Frames 0 and 50 of the Pose2Sim demo as a capture `dir/cap` of images: the Qualisys
+/// calibration and those frames' OpenPose keypoints (`pose/<cam>_json/`).
+fn pose2sim(dir: &Path) {
+    let src = common::shared("multiview/pose2sim_demo_singleperson");
+    let cap = dir.join("cap");
+    std::fs::create_dir_all(cap.join("calibration")).unwrap();
+    std::fs::copy(
+        src.join("calibration/Calib.qca.txt"),
+        cap.join("calibration/Calib.qca.txt"),
+    )
+    .unwrap();
+    for cam in ["cam01", "cam02", "cam03", "cam04"] {
+        let images = cap.join("images").join(cam);
+        let json = cap.join("pose").join(format!("{cam}_json"));
+        std::fs::create_dir_all(&images).unwrap();
+        std::fs::create_dir_all(&json).unwrap();
+        for frame in [0, 50] {
+            std::fs::copy(
+                src.join(format!("frames/{cam}_frame{frame:04}.png")),
+                images.join(format!("{frame:06}.png")),
+            )
+            .unwrap();
+            let name = format!("{cam}.{frame:04}.json");
+            std::fs::copy(
+                src.join("pose2d_openpose_body25b")
+                    .join(format!("{cam}_json"))
+                    .join(&name),
+                json.join(&name),
+            )
+            .unwrap();
+        }
+    }
+}
+
+/// [`pose2sim`] with videos instead of images: `videos/<cam>.mp4` of the two frames
+/// (`frames` of them for `short`), made with ffmpeg.
+fn pose2sim_videos(dir: &Path, short: Option<(&str, usize)>) {
+    pose2sim(dir);
+    let cap = dir.join("cap");
+    std::fs::create_dir_all(cap.join("videos")).unwrap();
+    for cam in ["cam01", "cam02", "cam03", "cam04"] {
+        let images = cap.join("images").join(cam);
+        let frames = short.filter(|s| s.0 == cam).map_or(2, |s| s.1);
+        let status = Command::new("ffmpeg")
+            .args([
+                "-v",
+                "error",
+                "-y",
+                "-framerate",
+                "60",
+                "-pattern_type",
+                "glob",
+                "-i",
+            ])
+            .arg(images.join("*.png"))
+            .args([
+                "-frames:v",
+                &frames.to_string(),
+                "-c:v",
+                "libx264",
+                "-pix_fmt",
+                "yuv420p",
+            ])
+            .arg(cap.join("videos").join(format!("{cam}.mp4")))
+            .status()
+            .expect("ffmpeg is installed (the README's setup installs it)");
+        assert!(status.success());
+        std::fs::remove_dir_all(&images).unwrap();
+    }
+    std::fs::remove_dir_all(cap.join("images")).unwrap();
+}
+
+/// Rewrites a keypoint file of the demo capture with `edit` applied to its text.
+fn edit_keypoints(dir: &Path, cam: &str, frame: usize, edit: impl Fn(&str) -> String) {
+    let path = dir
+        .join("cap/pose")
+        .join(format!("{cam}_json"))
+        .join(format!("{cam}.{frame:04}.json"));
+    let text = std::fs::read_to_string(&path).unwrap();
+    std::fs::write(&path, edit(&text)).unwrap();
+}
+
 fn rows() -> Vec<Row> {
     vec![
         // capture: the folder and its files
@@ -932,6 +1014,90 @@ fn rows() -> Vec<Row> {
             },
             exit: 1,
         },
+        // Pose2Sim's demo: keypoints, videos, calibration
+        Row {
+            input: "an OpenPose file whose people have 24 keypoints (BODY_25B has 25)",
+            args: &["capture", "cap", "-o", "out"],
+            setup: |d| {
+                pose2sim(d);
+                std::fs::write(
+                    d.join("cap/capture.json"),
+                    r#"{"keypoints": {"layout": "body_25b"}}"#,
+                )
+                .unwrap();
+                edit_keypoints(d, "cam03", 50, |t| {
+                    let at = t.find("\"pose_keypoints_2d\":[").unwrap() + 21;
+                    let comma = at + t[at..].find(',').unwrap();
+                    let c2 = comma + 1 + t[comma + 1..].find(',').unwrap();
+                    let c3 = c2 + 1 + t[c2 + 1..].find(',').unwrap();
+                    format!("{}{}", &t[..at], &t[c3 + 1..])
+                });
+            },
+            exit: 1,
+        },
+        Row {
+            input: "an OpenPose file with a NaN confidence",
+            args: &["capture", "cap", "-o", "out"],
+            setup: |d| {
+                pose2sim(d);
+                edit_keypoints(d, "cam02", 0, |t| {
+                    let at = t.find("\"pose_keypoints_2d\":[").unwrap() + 21;
+                    let comma = at + t[at..].find(',').unwrap();
+                    let c2 = comma + 1 + t[comma + 1..].find(',').unwrap();
+                    let c3 = c2 + 1 + t[c2 + 1..].find(',').unwrap();
+                    format!("{}NaN{}", &t[..c2 + 1], &t[c3..])
+                });
+            },
+            exit: 1,
+        },
+        Row {
+            input: "a keypoint map naming a joint the model does not have",
+            args: &["capture", "cap", "-o", "out"],
+            setup: |d| {
+                pose2sim(d);
+                write(
+                    d,
+                    "cap/capture.json",
+                    r#"{"keypoints": {"layout": "mine", "map": "map.toml"}}"#,
+                );
+                write(
+                    d,
+                    "cap/map.toml",
+                    "[mine]\nmodel = \"human\"\nkeypoints = [\"Nose\", \"LEye\", \"REye\", \"LEar\", \"REar\", \"LShoulder\", \"RShoulder\", \"LElbow\", \"RElbow\", \"LWrist\", \"RWrist\", \"LHip\", \"RHip\", \"LKnee\", \"RKnee\", \"LAnkle\", \"RAnkle\", \"Neck\", \"Head\", \"LBigToe\", \"LSmallToe\", \"LHeel\", \"RBigToe\", \"RSmallToe\", \"RHeel\"]\njoints = { LElbow = \"l_elbow\" }\n",
+                );
+            },
+            exit: 1,
+        },
+        Row {
+            input: "a text file named like a video",
+            args: &["capture", "cap", "-o", "out"],
+            setup: |d| {
+                pose2sim_videos(d, None);
+                write(d, "cap/videos/cam02.mp4", "not a video\n");
+            },
+            exit: 1,
+        },
+        Row {
+            input: "a video with fewer frames than the others",
+            args: &["capture", "cap", "-o", "out"],
+            setup: |d| pose2sim_videos(d, Some(("cam03", 1))),
+            exit: 1,
+        },
+        Row {
+            input: "a .qca.txt without a camera whose video the capture has",
+            args: &["capture", "cap", "-o", "out"],
+            setup: |d| {
+                pose2sim_videos(d, None);
+                let path = d.join("cap/calibration/Calib.qca.txt");
+                let text = std::fs::read_to_string(&path).unwrap();
+                let start = text.find("<camera active=\"1\" avg-residual=\"0.").unwrap();
+                let at = text.find("serial=\"cam04\"").unwrap();
+                let start = text[..at].rfind("<camera ").unwrap_or(start);
+                let end = at + text[at..].find("</camera>").unwrap() + "</camera>".len();
+                std::fs::write(&path, format!("{}{}", &text[..start], &text[end..])).unwrap();
+            },
+            exit: 1,
+        },
     ]
 }
 
@@ -965,6 +1131,8 @@ fn every_bad_input_is_refused_with_its_documented_message() {
         let out = Command::new(env!("CARGO_BIN_EXE_softcap"))
             .args(row.args)
             .current_dir(&dir)
+            // Videos decoded by a row stay in its folder.
+            .env("SOFTCAP_CACHE", dir.join(".cache"))
             .env("RUST_BACKTRACE", "0")
             .env_remove("RUST_LIB_BACKTRACE")
             .output()

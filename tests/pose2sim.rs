@@ -10,8 +10,8 @@ use std::path::Path;
 use common::shared;
 use softcap::capture::Capture;
 use softcap::model::Model;
-use softcap::pipeline::reference::{Axes, compare, read_trc};
 use softcap::pipeline::detections::Detections;
+use softcap::pipeline::reference::{Axes, compare, read_trc};
 use softcap::pipeline::{CaptureOptions, SilhouetteSource, reconstruct};
 
 const DEMO: &str = "multiview/pose2sim_demo_singleperson";
@@ -42,7 +42,10 @@ fn the_shipped_folder_opens_as_it_is() {
     }
     let root = shared(DEMO);
     let capture = Capture::open(&root).unwrap();
-    assert_eq!(capture.calibration().names(), ["cam01", "cam02", "cam03", "cam04"]);
+    assert_eq!(
+        capture.calibration().names(),
+        ["cam01", "cam02", "cam03", "cam04"]
+    );
     assert!(capture.calibration_files().0.ends_with("Calib.qca.txt"));
     assert_eq!(capture.frames().len(), 100);
     assert_eq!(capture.fps(), Some(60.0));
@@ -52,12 +55,10 @@ fn the_shipped_folder_opens_as_it_is() {
     );
     let keypoints = capture.keypoints().expect("the keypoint folder is found");
     assert!(keypoints.folder.ends_with("pose2d_openpose_body25b"));
-    assert!(
-        keypoints
-            .views
-            .iter()
-            .all(|v| v.as_ref().is_some_and(|v| v.files.iter().all(Option::is_some)))
-    );
+    assert!(keypoints.views.iter().all(|v| {
+        v.as_ref()
+            .is_some_and(|v| v.files.iter().all(Option::is_some))
+    }));
     let scope = softcap::preflight::CheckScope {
         frames: Some(2),
         masks: false,
@@ -129,7 +130,10 @@ fn the_subject_is_found_among_the_people() {
         // projects (within 5 % of the image height; the bystander is metres away).
         let at = axes.world(markers.rows[frame][neck].as_ref().unwrap(), markers.scale);
         for v in 0..4 {
-            let seen = detections.subject(f, v).unwrap_or_else(|| panic!("frame {frame} view {v}: no subject"))[17].unwrap();
+            let seen = detections
+                .subject(f, v)
+                .unwrap_or_else(|| panic!("frame {frame} view {v}: no subject"))[17]
+                .unwrap();
             let q = capture.calibration().camera_at(v).project(&at).unwrap();
             let d = (q - seen.pixel).norm();
             assert!(d < 96.0, "frame {frame} view {v}: {d:.1} px");

@@ -38,7 +38,10 @@ pub fn note(quiet: bool, bar: Option<&ProgressBar>, text: &str) {
 
 /// Opens a capture, with a bar per video decoded into the frame cache (a capture of
 /// videos; nothing is shown for a cached one).
-pub fn open_capture(quiet: bool, root: &std::path::Path) -> anyhow::Result<softcap::capture::Capture> {
+pub fn open_capture(
+    quiet: bool,
+    root: &std::path::Path,
+) -> anyhow::Result<softcap::capture::Capture> {
     let mut current: Option<(std::path::PathBuf, ProgressBar)> = None;
     let capture = softcap::capture::Capture::open_with(root, &mut |video, done, total| {
         if current.as_ref().is_none_or(|(v, _)| v != video) {

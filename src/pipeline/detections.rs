@@ -964,9 +964,9 @@ pub fn guess_layout(people: &[Person]) -> Option<&'static str> {
         }
         let (nose, second) = (p[0].as_ref()?, p[1].as_ref()?);
         let ys: Vec<f64> = p.iter().flatten().map(|d| d.pixel.y).collect();
-        let (lo, hi) = ys
-            .iter()
-            .fold((f64::INFINITY, f64::NEG_INFINITY), |a, &y| (a.0.min(y), a.1.max(y)));
+        let (lo, hi) = ys.iter().fold((f64::INFINITY, f64::NEG_INFINITY), |a, &y| {
+            (a.0.min(y), a.1.max(y))
+        });
         let height = hi - lo;
         (ys.len() >= 10 && height > 1.0).then(|| (nose.pixel - second.pixel).norm() / height)
     };

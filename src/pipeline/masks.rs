@@ -109,7 +109,9 @@ pub fn background_masks(
         })
         .collect();
     let widen = |mask: &GrayImage, fraction: f64, full: (u32, u32)| -> GrayImage {
-        let k = (fraction * full.1 as f64 / r as f64).round().clamp(1.0, 250.0) as u8;
+        let k = (fraction * full.1 as f64 / r as f64)
+            .round()
+            .clamp(1.0, 250.0) as u8;
         let grown = dilate(mask, Norm::LInf, k);
         imageops::resize(&grown, full.0, full.1, imageops::FilterType::Nearest)
     };
