@@ -11,7 +11,7 @@ use common::shared;
 use softcap::capture::Capture;
 use softcap::model::Model;
 use softcap::pipeline::detections::Detections;
-use softcap::pipeline::reference::{Axes, compare, read_trc};
+use softcap::pipeline::reference::{Axes, Reference, compare, read_trc};
 use softcap::pipeline::{CaptureOptions, SilhouetteSource, reconstruct};
 
 const DEMO: &str = "multiview/pose2sim_demo_singleperson";
@@ -171,7 +171,7 @@ fn keypoints_alone_agree_with_pose2sims_triangulation() {
         "{:?}",
         result.frames.iter().map(|f| &f.flags).collect::<Vec<_>>()
     );
-    let markers = read_trc(&root.join(TRC)).unwrap();
+    let reference = Reference::read(&root.join(TRC), "Z,X,Y".parse().unwrap()).unwrap();
     let maps = softcap::pipeline::evaluate::parse_joint_maps(
         softcap::pipeline::evaluate::JOINT_MAPS_TOML,
         Path::new("models/joint_maps.toml"),
@@ -186,9 +186,7 @@ fn keypoints_alone_agree_with_pose2sims_triangulation() {
         .unwrap()
         .unwrap();
     let a = compare(
-        &root.join(TRC),
-        &markers,
-        "Z,X,Y".parse().unwrap(),
+        &reference,
         &model,
         &frames,
         &result.shape,

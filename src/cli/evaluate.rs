@@ -140,30 +140,21 @@ fn compare_reference(
     maps: &std::collections::BTreeMap<String, softcap::pipeline::evaluate::JointMap>,
 ) -> anyhow::Result<()> {
     use softcap::pipeline::detections::{DetectionOptions, Detections};
-    use softcap::pipeline::reference::{Axes, compare, read_trc};
+    use softcap::pipeline::reference::{Axes, Reference, compare};
     let axes: Axes = args
         .reference_axes
         .parse()
         .map_err(|e| anyhow::anyhow!("--reference-axes {e}"))?;
-    let markers = read_trc(reference)?;
+    let reference = Reference::read(reference, axes)?;
     let detections =
         Detections::from_capture(capture, model, DetectionOptions::default(), &mut |n| {
             eprintln!("  note: {n}")
         })?;
-    let a = compare(
-        reference,
-        &markers,
-        axes,
-        model,
-        frames,
-        shape,
-        maps,
-        detections.as_ref(),
-    )?;
+    let a = compare(&reference, model, frames, shape, maps, detections.as_ref())?;
     println!(
         "{} frames against {} (map `{}`)",
         a.frames,
-        reference.display(),
+        reference.path.display(),
         a.joint_map
     );
     println!(

@@ -293,6 +293,9 @@ impl Default for DetectionOptions {
     }
 }
 
+/// (views agreeing, −mean error) of a subject hypothesis.
+type Rank = (usize, f64);
+
 /// The subject's keypoints in every frame and view of a capture.
 #[derive(Debug, Clone)]
 pub struct Detections {
@@ -598,7 +601,7 @@ impl Detections {
     fn first_subject(&self, people: &[Vec<Person>]) -> Option<Vec<Option<Person>>> {
         let n = self.cameras.len();
         // (views agreeing, −median error) of the best hypothesis.
-        let mut best: Option<((usize, f64), Vec<Option<Person>>)> = None;
+        let mut best: Option<(Rank, Vec<Option<Person>>)> = None;
         for a in 0..n {
             for b in a + 1..n {
                 for p in &people[a] {
@@ -1105,9 +1108,9 @@ joints = { a = "pelvis", b = "l_elbow" }
             DetectionOptions::default(),
         );
         for f in 0..3 {
-            for v in 0..3 {
+            for (v, camera) in cameras.iter().enumerate() {
                 let seen = d.subject(f, v).expect("the subject is seen");
-                let truth = see(&cameras[v], &subject);
+                let truth = see(camera, &subject);
                 for k in 0..map.keypoints.len() {
                     let (a, b) = (seen[k].unwrap().pixel, truth[k].unwrap().pixel);
                     assert!(

@@ -94,7 +94,7 @@ pub fn parse_trc(text: &str, path: &Path) -> Result<Markers, IoError> {
         }
         let cells: Vec<&str> = line.split('\t').collect();
         let mut row = Vec::with_capacity(names.len());
-        for m in 0..names.len() {
+        for (m, name) in names.iter().enumerate() {
             let coord = |c: usize| -> Result<Option<f64>, IoError> {
                 match cells.get(2 + 3 * m + c).map(|s| s.trim()) {
                     None | Some("") => Ok(None),
@@ -102,7 +102,7 @@ pub fn parse_trc(text: &str, path: &Path) -> Result<Markers, IoError> {
                         Ok(v) if v.is_finite() => Ok(Some(v)),
                         _ => Err(IoError::format(
                             path,
-                            format!("line {}: marker {}: `{s}` is not a number", i + 1, names[m]),
+                            format!("line {}: marker {name}: `{s}` is not a number", i + 1),
                         )),
                     },
                 }
@@ -207,19 +207,37 @@ pub enum ReferenceError {
     Mismatch { path: PathBuf, message: String },
 }
 
-/// Compares `frames` (name, pose) of `model` with `shape` against `markers` of the
-/// file `path`, whose axes are `axes`; `maps` give the marker-to-joint pairing (the
-/// first whose markers are all in the file), `detections` the keypoints to reproject.
+/// A reference: the markers of the file `path`, whose axes are `axes`.
+#[derive(Debug, Clone)]
+pub struct Reference {
+    pub path: PathBuf,
+    pub markers: Markers,
+    pub axes: Axes,
+}
+
+impl Reference {
+    /// Reads the TRC file `path`, whose axes are `axes`.
+    pub fn read(path: &Path, axes: Axes) -> Result<Reference, IoError> {
+        Ok(Reference {
+            path: path.to_path_buf(),
+            markers: read_trc(path)?,
+            axes,
+        })
+    }
+}
+
+/// Compares `frames` (name, pose) of `model` with `shape` against `reference`; `maps`
+/// give the marker-to-joint pairing (the first whose markers are all in the file),
+/// `detections` the keypoints to reproject.
 pub fn compare(
-    path: &Path,
-    markers: &Markers,
-    axes: Axes,
+    reference: &Reference,
     model: &Model,
     frames: &[(String, Pose)],
     shape: &Shape,
     maps: &BTreeMap<String, JointMap>,
     detections: Option<&Detections>,
 ) -> Result<ReferenceAgreement, ReferenceError> {
+    let (path, markers, axes) = (&reference.path, &reference.markers, reference.axes);
     let mismatch = |message: String| ReferenceError::Mismatch {
         path: path.to_path_buf(),
         message,
