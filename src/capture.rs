@@ -114,8 +114,8 @@ pub enum CaptureError {
         reference: PathBuf,
         expected: usize,
     },
-    /// `images/<cam>/` does not exist for a calibrated camera.
-    #[error("{path}: no image folder for camera `{camera}`")]
+    /// Neither `images/<cam>/` nor `videos/<cam>.<ext>` exists for a calibrated camera.
+    #[error("{path}: no image folder for camera `{camera}` (nor a video videos/<camera>.mp4)")]
     MissingCamera { path: PathBuf, camera: String },
     /// A camera lacks a frame that the first camera has (or has an extra one).
     #[error("{path}: camera `{camera}` has no frame `{frame}` (present for camera `{reference}`)")]
