@@ -173,8 +173,10 @@ pub struct Capture {
     /// The folder of the masks (`masks/` of the capture, or another given).
     masks_dir: PathBuf,
     has_masks: bool,
-    /// Frames per second, when `capture.json` states it.
+    /// Frames per second, when `capture.json` (or, failing it, a video) states it.
     fps: Option<f64>,
+    /// Whether `fps` is the videos' rather than `capture.json`'s.
+    fps_from_video: bool,
     keypoints: Option<KeypointSource>,
 }
 
@@ -690,6 +692,7 @@ impl Capture {
             calibration_files,
             masks_dir: root.join("masks"),
             has_masks,
+            fps_from_video: info.fps.is_none() && fps.is_some(),
             fps: info.fps.or(fps),
             keypoints,
         })
@@ -715,9 +718,19 @@ impl Capture {
         self.videos.get(cam)?.as_deref()
     }
 
-    /// Frames per second, when the capture states it (`capture.json`: `{ "fps": 25 }`).
+    /// Frames per second, when the capture states it (`capture.json`: `{ "fps": 25 }`, else
+    /// its videos' frame rate).
     pub fn fps(&self) -> Option<f64> {
         self.fps
+    }
+
+    /// Where [`Capture::fps`] comes from: `capture.json` or `video`.
+    pub fn fps_source(&self) -> &'static str {
+        if self.fps_from_video {
+            "video"
+        } else {
+            "capture.json"
+        }
     }
 
     /// The capture folder.

@@ -287,7 +287,7 @@ fn frame_rate(args: &CaptureArgs, capture: &Capture) -> anyhow::Result<(f64, &'s
             );
             Ok((f, "--fps"))
         }
-        (None, Some(f)) => Ok((f, "capture.json")),
+        (None, Some(f)) => Ok((f, capture.fps_source())),
         (None, None) => Ok((softcap::capture::DEFAULT_FPS, "default")),
     }
 }
