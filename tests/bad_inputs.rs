@@ -134,38 +134,9 @@ fn remove_line(path: &Path, what: &str) {
 
 fn nothing(_: &Path) {}
 
-/// Frames 0 and 50 of the Pose2Sim demo as a capture `dir/cap` of images: the Qualisys
-/// calibration and those frames' OpenPose keypoints (`pose/<cam>_json/`).
+/// Frames 0 and 50 of the Pose2Sim demo as a capture `dir/cap` of images.
 fn pose2sim(dir: &Path) {
-    let src = common::shared("multiview/pose2sim_demo_singleperson");
-    let cap = dir.join("cap");
-    std::fs::create_dir_all(cap.join("calibration")).unwrap();
-    std::fs::copy(
-        src.join("calibration/Calib.qca.txt"),
-        cap.join("calibration/Calib.qca.txt"),
-    )
-    .unwrap();
-    for cam in ["cam01", "cam02", "cam03", "cam04"] {
-        let images = cap.join("images").join(cam);
-        let json = cap.join("pose").join(format!("{cam}_json"));
-        std::fs::create_dir_all(&images).unwrap();
-        std::fs::create_dir_all(&json).unwrap();
-        for frame in [0, 50] {
-            std::fs::copy(
-                src.join(format!("frames/{cam}_frame{frame:04}.png")),
-                images.join(format!("{frame:06}.png")),
-            )
-            .unwrap();
-            let name = format!("{cam}.{frame:04}.json");
-            std::fs::copy(
-                src.join("pose2d_openpose_body25b")
-                    .join(format!("{cam}_json"))
-                    .join(&name),
-                json.join(&name),
-            )
-            .unwrap();
-        }
-    }
+    common::pose2sim_two_frames(&dir.join("cap"));
 }
 
 /// [`pose2sim`] with videos instead of images: `videos/<cam>.mp4` of the two frames

@@ -68,38 +68,10 @@ fn the_shipped_folder_opens_as_it_is() {
     assert!(warnings[0].contains("1080×1920") && warnings[0].contains("1088×1920"));
 }
 
-/// Frames 0 and 50 of every view (the lossless PNGs beside the videos), with the
-/// calibration and those frames' keypoint files, in a capture folder of their own.
+/// Frames 0 and 50 of every view as a capture of images, stating its layout.
 fn two_frames(dir: &Path) -> std::path::PathBuf {
-    let src = shared(DEMO);
     let cap = dir.join("cap");
-    std::fs::create_dir_all(cap.join("calibration")).unwrap();
-    std::fs::copy(
-        src.join("calibration/Calib.qca.txt"),
-        cap.join("calibration/Calib.qca.txt"),
-    )
-    .unwrap();
-    for cam in ["cam01", "cam02", "cam03", "cam04"] {
-        let images = cap.join("images").join(cam);
-        let json = cap.join("pose").join(format!("{cam}_json"));
-        std::fs::create_dir_all(&images).unwrap();
-        std::fs::create_dir_all(&json).unwrap();
-        for frame in [0, 50] {
-            std::fs::copy(
-                src.join(format!("frames/{cam}_frame{frame:04}.png")),
-                images.join(format!("{frame:06}.png")),
-            )
-            .unwrap();
-            let name = format!("{cam}.{frame:04}.json");
-            std::fs::copy(
-                src.join("pose2d_openpose_body25b")
-                    .join(format!("{cam}_json"))
-                    .join(&name),
-                json.join(&name),
-            )
-            .unwrap();
-        }
-    }
+    common::pose2sim_two_frames(&cap);
     std::fs::write(
         cap.join("capture.json"),
         r#"{"fps": 60, "keypoints": {"layout": "body_25b"}}"#,

@@ -45,3 +45,37 @@ pub fn copy_capture(from: &str, dir: &Path, frames: usize) {
         }
     }
 }
+
+/// Frames 0 and 50 of every view of the Pose2Sim demo (the lossless PNGs beside its
+/// videos) as a capture of images at `cap`: the Qualisys calibration, `images/<cam>/`
+/// and those frames' OpenPose keypoints (`pose/<cam>_json/`).
+pub fn pose2sim_two_frames(cap: &Path) {
+    let src = shared("multiview/pose2sim_demo_singleperson");
+    std::fs::create_dir_all(cap.join("calibration")).unwrap();
+    std::fs::copy(
+        src.join("calibration/Calib.qca.txt"),
+        cap.join("calibration/Calib.qca.txt"),
+    )
+    .unwrap();
+    for cam in ["cam01", "cam02", "cam03", "cam04"] {
+        let images = cap.join("images").join(cam);
+        let json = cap.join("pose").join(format!("{cam}_json"));
+        std::fs::create_dir_all(&images).unwrap();
+        std::fs::create_dir_all(&json).unwrap();
+        for frame in [0, 50] {
+            std::fs::copy(
+                src.join(format!("frames/{cam}_frame{frame:04}.png")),
+                images.join(format!("{frame:06}.png")),
+            )
+            .unwrap();
+            let name = format!("{cam}.{frame:04}.json");
+            std::fs::copy(
+                src.join("pose2d_openpose_body25b")
+                    .join(format!("{cam}_json"))
+                    .join(&name),
+                json.join(&name),
+            )
+            .unwrap();
+        }
+    }
+}
