@@ -64,12 +64,20 @@
 //! the video, or with frames missing, is extracted again. [`extract_to_cache`] uses
 //! `default_cache_dir()/<cache_key(video)>`. Cached frames can be deleted at any time
 //! (`rm -r ~/.cache/softcap`).
+//!
+//! **Several extractions of one video at once.** Within a process, extractions into the
+//! same folder take turns (a lock per folder), so threads that open the same capture
+//! decode each video once and the later ones reuse the first one's frames. Across
+//! processes each extraction writes its own temporary folder
+//! (`.NAME.partial-PID-N`), and a complete folder another process renamed into place
+//! first is reused, never removed.
 
+use std::collections::HashMap;
 use std::io::{BufRead, BufReader, Read, Write};
 use std::path::{Path, PathBuf};
 use std::process::{Child, Command, Stdio};
-use std::sync::atomic::{AtomicBool, Ordering};
-use std::sync::{Mutex, mpsc};
+use std::sync::atomic::{AtomicBool, AtomicUsize, Ordering};
+use std::sync::{Arc, Mutex, mpsc};
 use std::time::UNIX_EPOCH;
 
 use image::RgbImage;
@@ -635,6 +643,26 @@ pub fn extract_to_cache(
     extract(video, &dir, progress)
 }
 
+/// The lock that extractions into `dir` take within this process, so that two threads
+/// never decode the same video into the same folder at once.
+fn folder_lock(dir: &Path) -> Arc<Mutex<()>> {
+    static LOCKS: Mutex<Option<HashMap<PathBuf, Arc<Mutex<()>>>>> = Mutex::new(None);
+    let mut locks = LOCKS.lock().unwrap_or_else(|e| e.into_inner());
+    let key = std::path::absolute(dir).unwrap_or_else(|_| dir.to_path_buf());
+    locks
+        .get_or_insert_with(HashMap::new)
+        .entry(key)
+        .or_default()
+        .clone()
+}
+
+/// A temporary folder name unique to this extraction: `.NAME.partial-PID-N`.
+fn partial_name(name: &str) -> String {
+    static NEXT: AtomicUsize = AtomicUsize::new(0);
+    let n = NEXT.fetch_add(1, Ordering::Relaxed);
+    format!(".{name}.partial-{}-{n}", std::process::id())
+}
+
 fn extract_with(
     (ffprobe, ffmpeg): (&'static str, &'static str),
     video: &Path,
@@ -642,6 +670,8 @@ fn extract_with(
     progress: &mut dyn FnMut(usize, usize),
 ) -> Result<ExtractedVideo, VideoError> {
     let src = source(video)?;
+    let lock = folder_lock(dir);
+    let _turn = lock.lock().unwrap_or_else(|e| e.into_inner());
     if let Some(done) = reuse(dir, &src) {
         progress(done.frame_count(), done.frame_count());
         return Ok(done);
@@ -659,7 +689,7 @@ fn extract_with(
     };
     std::fs::create_dir_all(&parent).map_err(|e| os(&parent, e))?;
     remove_abandoned(&parent, &name);
-    let tmp = parent.join(format!(".{name}.partial-{}", std::process::id()));
+    let tmp = parent.join(partial_name(&name));
     if tmp.exists() {
         std::fs::remove_dir_all(&tmp).map_err(|e| os(&tmp, e))?;
     }
@@ -695,11 +725,15 @@ fn extract_with(
         let path = tmp.join(DONE_FILE);
         let text = serde_json::to_vec_pretty(&done).expect("done.json serializes");
         std::fs::write(&path, text).map_err(|e| os(&path, e))?;
+        // Another process may have completed the same extraction meanwhile: its frames
+        // are as good as these, and someone may be reading them already.
+        if let Some(done) = reuse(dir, &src) {
+            return Ok(done);
+        }
         if std::fs::symlink_metadata(dir).is_ok() {
             std::fs::remove_dir_all(dir).map_err(|e| os(dir, e))?;
         }
         if let Err(e) = std::fs::rename(&tmp, dir) {
-            // Another process may have completed the same extraction meanwhile.
             return match reuse(dir, &src) {
                 Some(done) => Ok(done),
                 None => Err(os(dir, e)),
@@ -717,9 +751,9 @@ fn extract_with(
     result
 }
 
-/// Removes the temporary folders `.NAME.partial-PID` beside the frame folder `NAME` that
-/// were left by extractions killed before they finished: those of processes that no
-/// longer run (known only where `/proc` lists processes; elsewhere they stay).
+/// Removes the temporary folders `.NAME.partial-PID-N` beside the frame folder `NAME`
+/// that were left by extractions killed before they finished: those of processes that
+/// no longer run (known only where `/proc` lists processes; elsewhere they stay).
 fn remove_abandoned(parent: &Path, name: &str) {
     let proc = Path::new("/proc");
     if !proc.join("self").exists() {
@@ -731,9 +765,10 @@ fn remove_abandoned(parent: &Path, name: &str) {
     };
     for entry in entries.flatten() {
         let file = entry.file_name();
-        let Some(pid) = file.to_str().and_then(|f| f.strip_prefix(&prefix)) else {
+        let Some(rest) = file.to_str().and_then(|f| f.strip_prefix(&prefix)) else {
             continue;
         };
+        let pid = rest.split('-').next().unwrap_or(rest);
         if pid.parse::<u32>().is_ok() && !proc.join(pid).exists() {
             let _ = std::fs::remove_dir_all(entry.path());
         }

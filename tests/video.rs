@@ -330,6 +330,38 @@ fn a_folder_of_other_files_is_never_replaced() {
     std::fs::remove_dir_all(&dir).unwrap();
 }
 
+/// Threads that open the same video at once (tests of one binary, a library user's
+/// workers) decode it once between them, and every one gets complete frames.
+#[test]
+fn simultaneous_extractions_share_one_folder() {
+    if !have_ffmpeg() {
+        return;
+    }
+    let dir = scratch("simultaneous");
+    let clip = dir.join("clip.mp4");
+    generate(&clip, 10, &["-c:v", "libx264"]);
+    let frames = dir.join("cache").join("clip");
+    let results: Vec<_> = std::thread::scope(|s| {
+        let workers: Vec<_> = (0..4)
+            .map(|_| s.spawn(|| video::extract(&clip, &frames, &mut |_, _| {})))
+            .collect();
+        workers.into_iter().map(|w| w.join().unwrap()).collect()
+    });
+    let mut decoded = 0;
+    for result in results {
+        let video = result.unwrap();
+        decoded += usize::from(!video.reused());
+        check_order(&video, 10);
+    }
+    assert_eq!(decoded, 1, "the video was decoded {decoded} times");
+    let left: Vec<_> = std::fs::read_dir(dir.join("cache"))
+        .unwrap()
+        .map(|e| e.unwrap().file_name().to_string_lossy().into_owned())
+        .collect();
+    assert_eq!(left, ["clip"], "temporary folders left behind");
+    std::fs::remove_dir_all(&dir).unwrap();
+}
+
 #[test]
 fn the_cache_is_reused_and_redone_when_stale() {
     if !have_ffmpeg() {
@@ -340,10 +372,8 @@ fn the_cache_is_reused_and_redone_when_stale() {
     generate(&clip, 12, &["-c:v", "libx264"]);
     let frames = dir.join("cache").join("clip");
     let mut calls = Vec::new();
-    let t = std::time::Instant::now();
     let first =
         video::extract(&clip, &frames, &mut |done, total| calls.push((done, total))).unwrap();
-    let first_time = t.elapsed();
     assert!(!first.reused());
     assert_eq!(calls.last(), Some(&(12, 12)));
     check_order(&first, 12);
@@ -352,22 +382,22 @@ fn the_cache_is_reused_and_redone_when_stale() {
     let text = std::fs::read_to_string(&done).unwrap();
     assert!(text.contains("\"frames\": 12"), "{text}");
 
-    // Again: reused, nothing rewritten, far quicker than decoding.
-    let t = std::time::Instant::now();
-    let again = video::extract(&clip, &frames, &mut |_, _| {}).unwrap();
-    let again_time = t.elapsed();
+    // Again: reused, nothing rewritten, and FFmpeg not run (the progress is reported
+    // complete at once).
+    let mut again_calls = Vec::new();
+    let again = video::extract(&clip, &frames, &mut |done, total| {
+        again_calls.push((done, total))
+    })
+    .unwrap();
     assert!(again.reused());
+    assert_eq!(again_calls, [(12, 12)]);
     assert_eq!(again.info(), first.info());
     assert_eq!(std::fs::metadata(&done).unwrap().modified().unwrap(), stamp);
-    assert!(
-        again_time * 5 < first_time,
-        "reusing took {again_time:?}, extracting {first_time:?}"
-    );
 
     // A frame missing: extracted again. The folder of an extraction killed earlier
     // (a process that no longer runs) is removed on the way.
     std::fs::remove_file(frames.join("000007.png")).unwrap();
-    let abandoned = dir.join("cache").join(".clip.partial-4000000000");
+    let abandoned = dir.join("cache").join(".clip.partial-4000000000-0");
     std::fs::create_dir(&abandoned).unwrap();
     std::fs::write(abandoned.join("000000.png"), "cut").unwrap();
     let redone = video::extract(&clip, &frames, &mut |_, _| {}).unwrap();
