@@ -228,8 +228,13 @@ fn os(path: &Path, error: std::io::Error) -> VideoError {
     }
 }
 
-/// Starts `tool`; a missing program becomes [`VideoError::ToolMissing`] naming `video`.
+/// Starts `tool` with no input and its output and messages piped back; a missing
+/// program becomes [`VideoError::ToolMissing`] naming `video`.
 fn spawn(command: &mut Command, tool: &'static str, video: &Path) -> Result<Child, VideoError> {
+    command
+        .stdin(Stdio::null())
+        .stdout(Stdio::piped())
+        .stderr(Stdio::piped());
     command.spawn().map_err(|e| {
         if e.kind() == std::io::ErrorKind::NotFound {
             VideoError::ToolMissing {
@@ -368,10 +373,7 @@ fn probe_with(ffprobe: &'static str, path: &Path) -> Result<VideoInfo, VideoErro
                 "-of",
                 "json",
             ])
-            .arg(&input)
-            .stdin(Stdio::null())
-            .stdout(Stdio::piped())
-            .stderr(Stdio::piped()),
+            .arg(&input),
         ffprobe,
         path,
     )?;
@@ -824,10 +826,7 @@ fn run_ffmpeg(
             .arg(&input)
             .args(["-map", "0:V:0"])
             .args(sync)
-            .args(["-pix_fmt", "rgb24", "-c:v", "pam", "-f", "image2pipe", "-"])
-            .stdin(Stdio::null())
-            .stdout(Stdio::piped())
-            .stderr(Stdio::piped()),
+            .args(["-pix_fmt", "rgb24", "-c:v", "pam", "-f", "image2pipe", "-"]),
         ffmpeg,
         video,
     )?;
