@@ -15,6 +15,7 @@ use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
 
 use nalgebra::Point3;
+use rand::SeedableRng;
 use rayon::prelude::*;
 
 use crate::capture::Capture;
@@ -331,11 +332,29 @@ pub fn outer_skin(posed: &PosedModel) -> (TriMesh, Vec<Point3<f64>>) {
     )
 }
 
-/// Distances (m) from the true mesh's vertices to the fitted skin, and from the fitted
-/// skin's outer vertices to the true surface.
+/// How many points of the true surface [`surface_distances`] measures from.
+pub const TRUTH_SAMPLES: usize = 6000;
+
+/// Distances (m) from the true surface to the fitted skin, and from the fitted skin's
+/// outer vertices to the true surface. The true surface is measured at
+/// [`TRUTH_SAMPLES`] points spread uniformly over its area (seeded, so repeatable), not
+/// at its vertices: a character's mesh is tessellated unevenly (CesiumMan's head holds
+/// 58 % of its vertices on a small part of its area), and a mean over vertices weighs
+/// the densely meshed parts many times over. The skin's vertices come from a regular
+/// 5 mm grid and are evenly spread already.
 pub fn surface_distances(posed: &PosedModel, truth: &TriMesh) -> (Vec<f64>, Vec<f64>) {
     let (skin, outer) = outer_skin(posed);
-    let truth_to_skin = distances_to_mesh(&truth.vertices, &skin);
+    let truth_to_skin = distances_to_mesh(&truth_samples(truth), &skin);
     let skin_to_truth = distances_to_mesh(&outer, truth);
     (truth_to_skin, skin_to_truth)
 }
+
+/// The points of the true surface that [`surface_distances`] measures from, in the
+/// order of its first result.
+pub fn truth_samples(truth: &TriMesh) -> Vec<Point3<f64>> {
+    let mut rng = rand::rngs::StdRng::seed_from_u64(TRUTH_SEED);
+    crate::mesh::sample_triangles(truth, TRUTH_SAMPLES, &mut rng)
+}
+
+/// Seed of the true surface's sample points.
+const TRUTH_SEED: u64 = 0x7e57;
