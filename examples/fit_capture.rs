@@ -5,8 +5,12 @@
 //! both ways, joint-centre error, frames flagged, and the time per stage.
 //!
 //! ```sh
-//! cargo run --release --example fit_capture -- ../shared/data/rendered/riggedfigure_walk_tri_plus2 [--frames N] [--model quadruped]
+//! cargo run --release --example fit_capture -- ../shared/data/rendered/riggedfigure_walk_tri_plus2 [--frames N] [--model quadruped|FILE] [--global-only] [--shape-prior S]
 //! ```
+//!
+//! `--global-only` runs the default pipeline only (not tracking alone first);
+//! `--shape-prior S` sets the global fit's shape stiffness (`softcap capture
+//! --shape-prior`).
 
 use std::path::PathBuf;
 
@@ -45,8 +49,16 @@ fn main() -> anyhow::Result<()> {
         "run | IoU capture views | IoU held-out views | truth→skin mean / p90 (mm) | skin→truth mean / p90 (mm) | joints mean / max (mm) | flagged | s per frame"
     );
     let mut held_out: Vec<Vec<f64>> = Vec::new();
-    for (label, global) in [("tracking alone", false), ("with the global fit", true)] {
-        let defaults = CaptureOptions::default();
+    let runs: &[(&str, bool)] = if args.iter().any(|a| a == "--global-only") {
+        &[("with the global fit", true)]
+    } else {
+        &[("tracking alone", false), ("with the global fit", true)]
+    };
+    for &(label, global) in runs {
+        let mut defaults = CaptureOptions::default();
+        if let (Some(s), Some(g)) = (flag("--shape-prior"), defaults.global.as_mut()) {
+            g.fit.shape_prior_stiffness = s.parse()?;
+        }
         let options = CaptureOptions {
             max_frames,
             global: if global {

@@ -6,8 +6,16 @@
 //! model's shape space allows on perfect data, against which capture figures are read.
 //!
 //! ```sh
-//! cargo run --release --example fit_meshes -- ../shared/data/rendered/cesiumman_walk_trinocular [--frames N] [--model quadruped]
+//! cargo run --release --example fit_meshes -- ../shared/data/rendered/cesiumman_walk_trinocular [--frames N] [--model quadruped|FILE] [--shape-prior S]
 //! ```
+//!
+//! `--model` takes `human` (default), `quadruped` or a model file; `--shape-prior` sets
+//! the global fit's shape stiffness (`softcap capture --shape-prior`);
+//! `--global-iterations K` multiplies its iteration caps by K (is the ceiling the
+//! shape space's or the solve's?); `--by-segment`
+//! also prints the true surface's distance to the skin per fitted segment (each point of
+//! the true surface counted for the segment whose field is largest there), which shows where the
+//! shape space falls short.
 
 use std::path::PathBuf;
 
@@ -38,9 +46,20 @@ fn main() -> anyhow::Result<()> {
         .unwrap_or(usize::MAX);
     let model = match flag("--model").map(String::as_str) {
         Some("quadruped") => Model::quadruped(),
-        _ => Model::human(),
+        None | Some("human") => Model::human(),
+        Some(file) => Model::from_toml_file(std::path::Path::new(file))?,
     }
     .with_up(Axis::Z);
+    let mut options = CaptureOptions::default();
+    if let (Some(s), Some(global)) = (flag("--shape-prior"), options.global.as_mut()) {
+        global.fit.shape_prior_stiffness = s.parse()?;
+    }
+    if let (Some(k), Some(global)) = (flag("--global-iterations"), options.global.as_mut()) {
+        let factor: usize = k.parse()?;
+        for stage in &mut global.fit.stages {
+            stage.lm.max_iterations *= factor;
+        }
+    }
     let capture = Capture::open(&root)?;
     let names: Vec<String> = capture.frames().iter().take(limit).cloned().collect();
     let mut rng = StdRng::seed_from_u64(0);
@@ -59,7 +78,7 @@ fn main() -> anyhow::Result<()> {
     let mut sequence = ObservedSequence::scans(frames);
     sequence.names = names.clone();
     let t = std::time::Instant::now();
-    let result = reconstruct_sequence(&sequence, &model, &CaptureOptions::default(), &mut |_| {})?;
+    let result = reconstruct_sequence(&sequence, &model, &options, &mut |_| {})?;
     let maps = parse_joint_maps(
         JOINT_MAPS_TOML,
         std::path::Path::new("models/joint_maps.toml"),
@@ -102,5 +121,59 @@ fn main() -> anyhow::Result<()> {
         softcap::io::pose::describe_shape(&model, &result.shape)
     );
     println!("frames flagged: {}", result.flagged().count());
+    if args.iter().any(|a| a == "--by-segment") {
+        by_segment(&root, &model, &result)?;
+    }
+    Ok(())
+}
+
+/// Mean and 90th percentile of the true surface's distance to the skin, per segment.
+fn by_segment(
+    root: &std::path::Path,
+    model: &Model,
+    result: &softcap::Reconstruction,
+) -> anyhow::Result<()> {
+    use softcap::field::PosedModel;
+    let mut per: Vec<Vec<f64>> = vec![Vec::new(); model.segments().len()];
+    for f in &result.frames {
+        let truth = ply::read_mesh(&root.join("gt/meshes").join(format!("{}.ply", f.name)))?;
+        let posed = PosedModel::new(model, &f.pose, &result.shape);
+        let (t2s, _) = softcap::pipeline::evaluate::surface_distances(&posed, &truth);
+        let samples = softcap::pipeline::evaluate::truth_samples(&truth);
+        for (v, d) in samples.iter().zip(t2s) {
+            // The segment whose field is largest there, or, beyond every bound, whose
+            // bounding sphere is nearest.
+            let best = (0..model.segments().len())
+                .map(|s| (s, posed.segment_field(s, v)))
+                .fold((usize::MAX, 0.0), |b, c| if c.1 > b.1 { c } else { b })
+                .0;
+            let nearest = || {
+                (0..model.segments().len())
+                    .filter_map(|s| {
+                        posed
+                            .segment_sphere(s)
+                            .map(|(c, r)| (s, (v - c).norm() - r))
+                    })
+                    .fold((0, f64::INFINITY), |b, c| if c.1 < b.1 { c } else { b })
+                    .0
+            };
+            per[if best == usize::MAX { nearest() } else { best }].push(d * 1e3);
+        }
+    }
+    println!("true surface -> skin by segment (mm): segment, points, mean, p90");
+    for (s, mut d) in per.into_iter().enumerate() {
+        if d.is_empty() {
+            continue;
+        }
+        d.sort_by(f64::total_cmp);
+        let mean = d.iter().sum::<f64>() / d.len() as f64;
+        println!(
+            "  {:12} {:6} {:6.1} {:6.1}",
+            model.segments()[s].name,
+            d.len(),
+            mean,
+            d[(d.len() * 9) / 10]
+        );
+    }
     Ok(())
 }

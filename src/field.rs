@@ -1,37 +1,49 @@
 //! The field of a posed model and its analytic derivatives (docs/method.md §1–2, paper
 //! Eqs. 1–5).
 //!
-//! For segment `s` with world pose `(R_s, p_s)` and shape `D_s = diag(w, ℓ, w)`:
+//! For segment `s` with world pose `(R_s, p_s)`, length `ℓ`, width `w`, depth `d` and
+//! profile `τ` (the segment's *shape map*, docs/method.md §1):
 //!
 //! ```text
-//! y      = R_sᵀ (x − p_s)            world point in the segment frame       (S_Θ)
-//! z      = D_s⁻¹ y                   shape undone                            (Q_Θ)
-//! F_s(x) = Σ_{i ∈ s} exp(−2 ‖A_i z − b_i‖²)                                  (Eq. 2–4)
-//! F(x)   = max_s F_s(x), s* = argmax                                         (Eq. 5)
+//! y      = R_sᵀ (x − p_s)                         world point in the segment frame   (S_Θ)
+//! v      = y_y / ℓ                                 bone coordinate, shape undone
+//! z      = (y_x / (w τ(v)), v, y_z / (d τ(v)))     the model file's frame             (Q_Θ)
+//! F_s(x) = Σ_{i ∈ s} exp(−2 ‖A_i z − b_i‖²)                                           (Eq. 2–4)
+//! F(x)   = max_s F_s(x), s* = argmax                                                  (Eq. 5)
 //! ```
 //!
-//! Derivatives, with `g = ∇ₓF_s = R_s D_s⁻¹ ∇_z F_s`:
+//! `τ` is 1 for a group without profile coefficients, else the quadratic through
+//! `(0, p₀)`, `(½, 1)`, `(1, p₁)` in the fraction `σ = (v − a)/(b − a)` between the
+//! segment's proximal and distal metaball centres `a`, `b` (constant beyond them); a
+//! group without a depth has `d = w`. A child joint's offset `o` (model file) sits at
+//! `y = (o_x w τ(o_y), o_y ℓ, o_z d τ(o_y))` in its parent's frame: the skeleton follows
+//! the flesh (wider hips carry the thighs apart).
+//!
+//! Derivatives, with `G = ∇_z F_s`, `q = G_x z_x + G_z z_z` and the local gradient
+//! `∇_y F_s = (G_x/(wτ), G_y/ℓ − q τ'/(τℓ), G_z/(dτ))`, `g = ∇ₓF_s = R_s ∇_y F_s`:
 //!
 //! * root translation: `∂F/∂t = −g`;
 //! * rotational DOF `k` (world axis `ω_k` through `q_k`) of any joint on the chain from
 //!   the root to `s`: `∂F/∂θ_k = −g · (ω_k × (x − q_k))`;
-//! * length `ℓ_s` and width `w_s` of `s` itself: `∂z/∂ℓ = −(1/ℓ) e (e·z)`, so
-//!   `∂F/∂ℓ_s = −(1/ℓ) (∇_zF)_y z_y` and `∂F/∂w_s = −(1/w) ((∇_zF)_x z_x + (∇_zF)_z z_z)`;
-//! * length `ℓ_a` of an ancestor `a` whose child `c` lies on the chain: the subtree
-//!   translates by `R_a e (e·o_c)` per unit `ℓ_a`, so `∂F/∂ℓ_a = −g · R_a e (e·o_c)`.
+//! * the segment's own coefficients: `∂F/∂ℓ = −z_y (∇_y F_s)_y`, `∂F/∂w = −G_x z_x / w`,
+//!   `∂F/∂d = −G_z z_z / d` (without a depth, `w` takes both terms), `∂F/∂p_k = −q B_k / τ`
+//!   with `B_k = ∂τ/∂p_k`;
+//! * a coefficient `c` of an ancestor `a` whose child `c'` lies on the chain: the subtree
+//!   translates by `R_a ∂y_{c'}/∂c` per unit, so `∂F/∂c = −g · R_a ∂y_{c'}/∂c`.
 //!
 //! Derivatives of tied parameters (left/right limbs) add up. Every segment is bounded by
-//! the box holding its metaballs' cutoff ellipsoids, and by a world sphere around it;
-//! points outside never evaluate the segment. The per-point cost is one ∇ₓF over the
-//! candidate segments' metaballs plus one cross/dot product per ancestor DOF.
+//! the box holding its metaballs' cutoff ellipsoids mapped through its shape, and by a
+//! world sphere around it; points outside never evaluate the segment. The per-point cost
+//! is one ∇ₓF over the candidate segments' metaballs plus one cross/dot product per
+//! ancestor DOF and offset term.
 
 use nalgebra::{Matrix3, Point3, Vector3};
 use rayon::prelude::*;
 
 use crate::model::Model;
-use crate::pose::{Pose, Shape};
+use crate::pose::{Pose, Shape, ShapeKind};
 use crate::primitive::LEVEL;
-use crate::skeleton::{BONE_AXIS, PosedSkeleton};
+use crate::skeleton::PosedSkeleton;
 
 /// The value of `F = max_s F_s` at a point and the segment `s*` that attains it
 /// (`None` when no segment's bound contains the point: `F = 0`).
@@ -63,12 +75,92 @@ struct AngleTerm {
     pivot: Vector3<f64>,
 }
 
-/// An ancestor's length coefficient: slot in the segment's column list and the world
-/// translation of the segment per unit coefficient.
+/// A shape coefficient of an ancestor that moves a child joint on the chain: slot in the
+/// segment's column list and the world translation of the subtree per unit coefficient.
 #[derive(Debug, Clone, Copy)]
-struct LengthTerm {
+struct OffsetTerm {
     slot: usize,
     direction: Vector3<f64>,
+}
+
+/// The profile `τ` of a segment's cross-section along its bone (module docs).
+#[derive(Debug, Clone, Copy)]
+struct Profile {
+    p0: f64,
+    p1: f64,
+    /// Bone coordinate of the proximal metaball centre, and `1 / (b − a)`.
+    a: f64,
+    inv_span: f64,
+}
+
+/// `τ` at a bone coordinate, its derivative `dτ/dv` and `B_k = ∂τ/∂p_k`.
+#[derive(Debug, Clone, Copy)]
+struct ProfileAt {
+    tau: f64,
+    dtau_dv: f64,
+    basis: [f64; 2],
+}
+
+impl ProfileAt {
+    const FLAT: ProfileAt = ProfileAt {
+        tau: 1.0,
+        dtau_dv: 0.0,
+        basis: [0.0, 0.0],
+    };
+}
+
+impl Profile {
+    #[inline(always)]
+    fn at(&self, v: f64) -> ProfileAt {
+        let t = (v - self.a) * self.inv_span;
+        if t <= 0.0 {
+            return ProfileAt {
+                tau: self.p0,
+                dtau_dv: 0.0,
+                basis: [1.0, 0.0],
+            };
+        }
+        if t >= 1.0 {
+            return ProfileAt {
+                tau: self.p1,
+                dtau_dv: 0.0,
+                basis: [0.0, 1.0],
+            };
+        }
+        // Lagrange basis on the nodes 0, ½, 1.
+        let l0 = 2.0 * (t - 0.5) * (t - 1.0);
+        let l1 = 4.0 * t * (1.0 - t);
+        let l2 = 2.0 * t * (t - 0.5);
+        let d = self.p0 * (4.0 * t - 3.0) + (4.0 - 8.0 * t) + self.p1 * (4.0 * t - 1.0);
+        ProfileAt {
+            tau: self.p0 * l0 + l1 + self.p1 * l2,
+            dtau_dv: d * self.inv_span,
+            basis: [l0, l2],
+        }
+    }
+
+    /// The least and largest `τ` over bone coordinates between `v0` and `v1`.
+    fn range(&self, v0: f64, v1: f64) -> (f64, f64) {
+        let t0 = ((v0 - self.a) * self.inv_span).clamp(0.0, 1.0);
+        let t1 = ((v1 - self.a) * self.inv_span).clamp(0.0, 1.0);
+        let (lo, hi) = (t0.min(t1), t0.max(t1));
+        let tau = |t: f64| self.at(self.a + t / self.inv_span).tau;
+        let mut values = vec![tau(lo), tau(hi)];
+        // τ(t) = A t² + B t + p₀.
+        let a2 = 2.0 * self.p0 - 4.0 + 2.0 * self.p1;
+        let b1 = -3.0 * self.p0 + 4.0 - self.p1;
+        if a2 != 0.0 {
+            let vertex = -b1 / (2.0 * a2);
+            if vertex > lo && vertex < hi {
+                values.push(tau(vertex));
+            }
+        }
+        values
+            .iter()
+            .fold((f64::INFINITY, f64::NEG_INFINITY), |(a, b), &v| {
+                (a.min(v), b.max(v))
+            })
+    }
 }
 
 #[derive(Debug, Clone)]
@@ -76,9 +168,12 @@ struct PosedSegment {
     /// `world_from_segment` rotation and origin.
     rotation: Matrix3<f64>,
     origin: Vector3<f64>,
-    /// `(w, ℓ, w)` and its inverse.
+    /// `(w, ℓ, d)` and its inverse.
     scale: Vector3<f64>,
     inv_scale: Vector3<f64>,
+    profile: Option<Profile>,
+    /// The least `τ` over the segment's bound.
+    tau_min: f64,
     /// Bound in the (scaled) segment frame `y`.
     y_min: Vector3<f64>,
     y_max: Vector3<f64>,
@@ -91,8 +186,11 @@ struct PosedSegment {
     columns: std::ops::Range<usize>,
     length_slot: usize,
     width_slot: usize,
+    /// `None`: the depth is the width.
+    depth_slot: Option<usize>,
+    profile_slots: [Option<usize>; 2],
     angle_terms: std::ops::Range<usize>,
-    length_terms: std::ops::Range<usize>,
+    offset_terms: std::ops::Range<usize>,
 }
 
 /// A model in one pose and shape: forward kinematics done, bounds placed, ready for
@@ -104,7 +202,7 @@ pub struct PosedModel<'m> {
     skeleton: PosedSkeleton,
     segments: Vec<PosedSegment>,
     angle_terms: Vec<AngleTerm>,
-    length_terms: Vec<LengthTerm>,
+    offset_terms: Vec<OffsetTerm>,
     columns: Vec<usize>,
     params: Vec<f64>,
 }
@@ -126,6 +224,82 @@ struct Local {
     value: f64,
     grad_z: Vector3<f64>,
     z: Vector3<f64>,
+    profile: ProfileAt,
+}
+
+/// One segment's shape map before posing: its coefficients' values and indices.
+struct SegmentShape {
+    scale: Vector3<f64>,
+    profile: Option<Profile>,
+    depth: Option<usize>,
+    profile_index: [Option<usize>; 2],
+}
+
+impl SegmentShape {
+    fn of(model: &Model, s: usize, params: &[f64]) -> SegmentShape {
+        let layout = model.layout();
+        let seg = &model.segments()[s];
+        let g = seg.shape_group;
+        let w = params[layout.width(g)];
+        let depth = layout.shape_index(g, ShapeKind::Depth);
+        let d = depth.map_or(w, |i| params[i]);
+        let profile_index = [
+            layout.shape_index(g, ShapeKind::Proximal),
+            layout.shape_index(g, ShapeKind::Distal),
+        ];
+        let profile = match (seg.axial_span, profile_index) {
+            (Some((a, b)), [p0, p1]) if p0.is_some() || p1.is_some() => Some(Profile {
+                p0: p0.map_or(1.0, |i| params[i]),
+                p1: p1.map_or(1.0, |i| params[i]),
+                a,
+                inv_span: 1.0 / (b - a),
+            }),
+            _ => None,
+        };
+        SegmentShape {
+            scale: Vector3::new(w, params[layout.length(g)], d),
+            profile,
+            depth,
+            profile_index,
+        }
+    }
+
+    fn profile_at(&self, v: f64) -> ProfileAt {
+        self.profile.map_or(ProfileAt::FLAT, |p| p.at(v))
+    }
+
+    /// `y` of a point `z` of the model file's frame.
+    fn y_of(&self, z: &Vector3<f64>) -> Vector3<f64> {
+        let tau = self.profile_at(z.y).tau;
+        Vector3::new(
+            z.x * self.scale.x * tau,
+            z.y * self.scale.y,
+            z.z * self.scale.z * tau,
+        )
+    }
+
+    /// The range of `τ` over bone coordinates `v0..v1` (1 without a profile).
+    fn tau_range(&self, v0: f64, v1: f64) -> (f64, f64) {
+        self.profile.map_or((1.0, 1.0), |p| p.range(v0, v1))
+    }
+
+    /// The `y` box holding every image of the `z` box `lo..hi`.
+    fn y_box(&self, lo: &Vector3<f64>, hi: &Vector3<f64>) -> (Vector3<f64>, Vector3<f64>) {
+        let (t_lo, t_hi) = self.tau_range(lo.y, hi.y);
+        let across = |k: usize| {
+            let s = self.scale[k];
+            let ends = [lo[k] * t_lo, lo[k] * t_hi, hi[k] * t_lo, hi[k] * t_hi];
+            let min = ends.iter().copied().fold(f64::INFINITY, f64::min);
+            let max = ends.iter().copied().fold(f64::NEG_INFINITY, f64::max);
+            (min * s, max * s)
+        };
+        let (x0, x1) = across(0);
+        let (z0, z1) = across(2);
+        (
+            Vector3::new(x0, lo.y * self.scale.y, z0),
+            Vector3::new(x1, hi.y * self.scale.y, z1),
+        )
+    }
 }
 
 impl<'m> PosedModel<'m> {
@@ -145,34 +319,41 @@ impl<'m> PosedModel<'m> {
         let skel = model.skeleton();
         let joints = skel.joints();
         let segs = model.segments();
-        let length_of_joint: Vec<f64> = segs
+        let shapes: Vec<SegmentShape> = (0..segs.len())
+            .map(|s| SegmentShape::of(model, s, params))
+            .collect();
+        // Each joint's offset in its parent's scaled frame.
+        let offsets: Vec<Vector3<f64>> = joints
             .iter()
-            .map(|s| params[layout.length(s.shape_group)])
+            .map(|j| match j.parent {
+                Some(p) => shapes[p].y_of(&j.offset),
+                None => j.offset,
+            })
             .collect();
         let posed = skel.pose(
             &Vector3::new(params[0], params[1], params[2]),
             &params[crate::pose::TRANSLATION_LEN..layout.pose_len()],
-            &length_of_joint,
+            &offsets,
         );
         let mut angle_terms = Vec::new();
-        let mut length_terms = Vec::new();
+        let mut offset_terms = Vec::new();
         let mut columns = Vec::new();
         let mut segments = Vec::with_capacity(segs.len());
         for (s, seg) in segs.iter().enumerate() {
             let iso = &posed.world_from_joint[s];
             let rotation = *iso.rotation.to_rotation_matrix().matrix();
             let origin = iso.translation.vector;
-            let l = params[layout.length(seg.shape_group)];
-            let w = params[layout.width(seg.shape_group)];
-            let scale = Vector3::new(w, l, w);
+            let shape = &shapes[s];
             let empty = seg.primitives.is_empty();
             let (y_min, y_max) = if empty {
                 (Vector3::zeros(), Vector3::zeros())
             } else {
-                (
-                    seg.bound_min.component_mul(&scale),
-                    seg.bound_max.component_mul(&scale),
-                )
+                shape.y_box(&seg.bound_min, &seg.bound_max)
+            };
+            let tau_min = if empty {
+                1.0
+            } else {
+                shape.tau_range(seg.bound_min.y, seg.bound_max.y).0
             };
             let centre_y = (y_min + y_max) * 0.5;
             let radius2 = ((y_max - y_min) * 0.5).norm_squared();
@@ -191,33 +372,42 @@ impl<'m> PosedModel<'m> {
                     });
                 }
             }
-            let l0 = length_terms.len();
+            let o0 = offset_terms.len();
             for pair in chain.windows(2) {
                 let (a, c) = (pair[0], pair[1]);
                 let ra = posed.world_from_joint[a].rotation;
-                let along = joints[c].offset[BONE_AXIS];
-                if along != 0.0 {
-                    length_terms.push(LengthTerm {
-                        slot: slot_of(&mut columns, c0, layout.length(segs[a].shape_group)),
-                        direction: ra * (Vector3::y() * along),
-                    });
+                for (param, local) in offset_derivatives(model, &shapes[a], a, &joints[c].offset) {
+                    if local != Vector3::zeros() {
+                        offset_terms.push(OffsetTerm {
+                            slot: slot_of(&mut columns, c0, param),
+                            direction: ra * local,
+                        });
+                    }
                 }
             }
+            let g = seg.shape_group;
             segments.push(PosedSegment {
                 rotation,
                 origin,
-                scale,
-                inv_scale: scale.map(|v| 1.0 / v),
+                scale: shape.scale,
+                inv_scale: shape.scale.map(|v| 1.0 / v),
+                profile: shape.profile,
+                tau_min,
                 y_min,
                 y_max,
                 centre: origin + rotation * centre_y,
                 radius2,
                 empty,
-                length_slot: slot_of(&mut columns, c0, layout.length(seg.shape_group)),
-                width_slot: slot_of(&mut columns, c0, layout.width(seg.shape_group)),
+                length_slot: slot_of(&mut columns, c0, layout.length(g)),
+                width_slot: slot_of(&mut columns, c0, layout.width(g)),
+                depth_slot: shape.depth.map(|i| slot_of(&mut columns, c0, i)),
+                profile_slots: shape.profile_index.map(|i| {
+                    i.filter(|_| shape.profile.is_some())
+                        .map(|i| slot_of(&mut columns, c0, i))
+                }),
                 columns: c0..columns.len(),
                 angle_terms: a0..angle_terms.len(),
-                length_terms: l0..length_terms.len(),
+                offset_terms: o0..offset_terms.len(),
             });
         }
         PosedModel {
@@ -225,7 +415,7 @@ impl<'m> PosedModel<'m> {
             skeleton: posed,
             segments,
             angle_terms,
-            length_terms,
+            offset_terms,
             columns,
             params: params.to_vec(),
         }
@@ -268,9 +458,27 @@ impl<'m> PosedModel<'m> {
         inside.then_some(y)
     }
 
+    /// `z` (the model file's frame) of a point `y` of segment `s`'s scaled frame, and the
+    /// profile there.
+    #[inline(always)]
+    fn z_of(&self, s: usize, y: &Vector3<f64>) -> (Vector3<f64>, ProfileAt) {
+        let seg = &self.segments[s];
+        let v = y.y * seg.inv_scale.y;
+        let at = seg.profile.map_or(ProfileAt::FLAT, |p| p.at(v));
+        let inv_tau = 1.0 / at.tau;
+        (
+            Vector3::new(
+                y.x * seg.inv_scale.x * inv_tau,
+                v,
+                y.z * seg.inv_scale.z * inv_tau,
+            ),
+            at,
+        )
+    }
+
     /// `F_s` at a point `y` of segment `s`'s (scaled) frame, ignoring bounds.
     pub fn segment_field_local(&self, s: usize, y: &Vector3<f64>) -> f64 {
-        let z = y.component_mul(&self.segments[s].inv_scale);
+        let z = self.z_of(s, y).0;
         self.model.primitives()[self.model.segments()[s].primitives.clone()]
             .iter()
             .map(|m| m.field(&z))
@@ -279,7 +487,7 @@ impl<'m> PosedModel<'m> {
 
     #[inline(always)]
     fn local_with_gradient(&self, s: usize, y: &Vector3<f64>) -> Local {
-        let z = y.component_mul(&self.segments[s].inv_scale);
+        let (z, profile) = self.z_of(s, y);
         let mut value = 0.0;
         let mut grad_z = Vector3::zeros();
         for m in &self.model.primitives()[self.model.segments()[s].primitives.clone()] {
@@ -287,7 +495,12 @@ impl<'m> PosedModel<'m> {
             value += f;
             grad_z += g;
         }
-        Local { value, grad_z, z }
+        Local {
+            value,
+            grad_z,
+            z,
+            profile,
+        }
     }
 
     /// `F_s(x)` for one segment at a world point (0 outside its bound).
@@ -330,10 +543,23 @@ impl<'m> PosedModel<'m> {
         best
     }
 
+    /// `∇_y F_s` (module docs).
+    #[inline(always)]
+    fn local_gradient(&self, s: usize, local: &Local) -> Vector3<f64> {
+        let seg = &self.segments[s];
+        let (g, z) = (&local.grad_z, &local.z);
+        let inv_tau = 1.0 / local.profile.tau;
+        let q = g.x * z.x + g.z * z.z;
+        Vector3::new(
+            g.x * seg.inv_scale.x * inv_tau,
+            (g.y - q * local.profile.dtau_dv * inv_tau) * seg.inv_scale.y,
+            g.z * seg.inv_scale.z * inv_tau,
+        )
+    }
+
     #[inline(always)]
     fn world_gradient(&self, s: usize, local: &Local) -> Vector3<f64> {
-        let seg = &self.segments[s];
-        seg.rotation * local.grad_z.component_mul(&seg.inv_scale)
+        self.segments[s].rotation * self.local_gradient(s, local)
     }
 
     /// `F(x)` and `∇ₓF_{s*}(x)`.
@@ -409,19 +635,33 @@ impl<'m> PosedModel<'m> {
         mut add: impl FnMut(usize, f64),
     ) {
         let seg = &self.segments[s];
-        let g = self.world_gradient(s, local);
+        let gy = self.local_gradient(s, local);
+        let g = seg.rotation * gy;
         add(0, -g.x);
         add(1, -g.y);
         add(2, -g.z);
         for t in &self.angle_terms[seg.angle_terms.clone()] {
             add(t.slot, -t.axis.dot(&(x - t.pivot).cross(&g)));
         }
-        for t in &self.length_terms[seg.length_terms.clone()] {
+        for t in &self.offset_terms[seg.offset_terms.clone()] {
             add(t.slot, -g.dot(&t.direction));
         }
         let (gz, z) = (&local.grad_z, &local.z);
-        add(seg.length_slot, -gz.y * z.y * seg.inv_scale.y);
-        add(seg.width_slot, -(gz.x * z.x + gz.z * z.z) * seg.inv_scale.x);
+        add(seg.length_slot, -z.y * gy.y);
+        let (across_x, across_z) = (gz.x * z.x, gz.z * z.z);
+        match seg.depth_slot {
+            Some(depth) => {
+                add(seg.width_slot, -across_x * seg.inv_scale.x);
+                add(depth, -across_z * seg.inv_scale.z);
+            }
+            None => add(seg.width_slot, -(across_x + across_z) * seg.inv_scale.x),
+        }
+        let inv_tau = 1.0 / local.profile.tau;
+        for (slot, b) in seg.profile_slots.iter().zip(local.profile.basis) {
+            if let Some(slot) = slot {
+                add(*slot, -(across_x + across_z) * b * inv_tau);
+            }
+        }
     }
 
     /// The sparse Jacobian row of `F_s` for a chosen segment, in the order of
@@ -452,12 +692,17 @@ impl<'m> PosedModel<'m> {
         out: &mut Vec<(f64, f64)>,
     ) {
         let seg = &self.segments[s];
-        let z0 = seg
-            .rotation
-            .tr_mul(&(origin.coords - seg.origin))
-            .component_mul(&seg.inv_scale);
-        let w = seg.rotation.tr_mul(dir).component_mul(&seg.inv_scale);
+        let y0 = seg.rotation.tr_mul(&(origin.coords - seg.origin));
+        let dy = seg.rotation.tr_mul(dir);
         for m in &self.model.primitives()[self.model.segments()[s].primitives.clone()] {
+            // The line in the metaball's `z`, with the profile taken at its centre.
+            let tau = seg.profile.map_or(1.0, |p| p.at(m.centre().y).tau);
+            let inv = Vector3::new(
+                seg.inv_scale.x / tau,
+                seg.inv_scale.y,
+                seg.inv_scale.z / tau,
+            );
+            let (z0, w) = (y0.component_mul(&inv), dy.component_mul(&inv));
             let u0 = m.normalised(&z0);
             let a = m.normalised(&(z0 + w)) - u0;
             let aa = a.norm_squared();
@@ -480,10 +725,15 @@ impl<'m> PosedModel<'m> {
     /// The smallest metaball semi-axis of segment `s` after shape scaling (m): the scale
     /// on which its field varies.
     pub fn segment_min_radius(&self, s: usize) -> f64 {
-        let scale = &self.segments[s].scale;
+        let seg = &self.segments[s];
+        let scale = Vector3::new(
+            seg.scale.x * seg.tau_min,
+            seg.scale.y,
+            seg.scale.z * seg.tau_min,
+        );
         self.model.primitives()[self.model.segments()[s].primitives.clone()]
             .iter()
-            .map(|m| m.radii().component_mul(scale).min())
+            .map(|m| m.radii().component_mul(&scale).min())
             .fold(f64::INFINITY, f64::min)
     }
 
@@ -580,9 +830,40 @@ impl<'m> PosedModel<'m> {
         (d, lost)
     }
 
-    /// Scale of segment `s`: `(w, ℓ, w)`.
+    /// Scale of segment `s`: `(w, ℓ, d)` (the cross-section's at the middle of its
+    /// profile).
     pub fn segment_scale(&self, s: usize) -> Vector3<f64> {
         self.segments[s].scale
+    }
+
+    /// A point `z` of segment `s`'s model-file frame in its scaled frame `y` (the shape
+    /// map of the module docs, inverted).
+    pub fn segment_point(&self, s: usize, z: &Vector3<f64>) -> Vector3<f64> {
+        let seg = &self.segments[s];
+        let tau = seg.profile.map_or(1.0, |p| p.at(z.y).tau);
+        Vector3::new(
+            z.x * seg.scale.x * tau,
+            z.y * seg.scale.y,
+            z.z * seg.scale.z * tau,
+        )
+    }
+
+    /// The box of segment `s`'s scaled frame `y` that holds every image of the box
+    /// `lo..hi` of its model-file frame `z`.
+    pub fn segment_box(
+        &self,
+        s: usize,
+        lo: &Vector3<f64>,
+        hi: &Vector3<f64>,
+    ) -> (Vector3<f64>, Vector3<f64>) {
+        let seg = &self.segments[s];
+        SegmentShape {
+            scale: seg.scale,
+            profile: seg.profile,
+            depth: None,
+            profile_index: [None, None],
+        }
+        .y_box(lo, hi)
     }
 
     /// World position of joint `j` (the origin of segment `j`), metres.
@@ -596,9 +877,9 @@ impl<'m> PosedModel<'m> {
     /// * root translation: `∂p/∂t = I`;
     /// * a rotational DOF `k` of an ancestor (axis `ω_k` through `q_k`):
     ///   `∂p/∂θ_k = ω_k × (p − q_k)` (the joint's own DOFs turn about `p` itself: 0);
-    /// * the length of an ancestor `a` whose child `c` is on the chain: the subtree
-    ///   translates by `R_a e (e·o_c)` per unit coefficient;
-    /// * the joint's own length and width: 0 (they scale the segment about its origin).
+    /// * a shape coefficient of an ancestor `a` whose child `c` is on the chain: the
+    ///   subtree translates by `R_a ∂y_c/∂coefficient` per unit (module docs);
+    /// * the joint's own shape: 0 (it scales the segment about its origin).
     pub fn joint_position_with_jacobian(
         &self,
         j: usize,
@@ -614,11 +895,44 @@ impl<'m> PosedModel<'m> {
         for t in &self.angle_terms[seg.angle_terms.clone()] {
             jacobian[t.slot] += t.axis.cross(&(p - t.pivot));
         }
-        for t in &self.length_terms[seg.length_terms.clone()] {
+        for t in &self.offset_terms[seg.offset_terms.clone()] {
             jacobian[t.slot] += t.direction;
         }
         Point3::from(p)
     }
+}
+
+/// `∂y/∂c` of a child offset `o` (model file) in parent segment `a`'s scaled frame, for
+/// every coefficient `c` of `a`'s group (layout index, local direction).
+fn offset_derivatives(
+    model: &Model,
+    shape: &SegmentShape,
+    a: usize,
+    o: &Vector3<f64>,
+) -> Vec<(usize, Vector3<f64>)> {
+    let layout = model.layout();
+    let g = model.segments()[a].shape_group;
+    let at = shape.profile_at(o.y);
+    let (w, d) = (shape.scale.x, shape.scale.z);
+    let mut out = vec![(layout.length(g), Vector3::new(0.0, o.y, 0.0))];
+    match shape.depth {
+        Some(depth) => {
+            out.push((layout.width(g), Vector3::new(o.x * at.tau, 0.0, 0.0)));
+            out.push((depth, Vector3::new(0.0, 0.0, o.z * at.tau)));
+        }
+        None => out.push((
+            layout.width(g),
+            Vector3::new(o.x * at.tau, 0.0, o.z * at.tau),
+        )),
+    }
+    if shape.profile.is_some() {
+        for (k, index) in shape.profile_index.iter().enumerate() {
+            if let Some(i) = index {
+                out.push((*i, Vector3::new(o.x * w, 0.0, o.z * d) * at.basis[k]));
+            }
+        }
+    }
+    out
 }
 
 #[cfg(test)]
@@ -691,13 +1005,126 @@ mod tests {
         }
     }
 
+    /// A small model that uses every kind of shape coefficient: a trunk with all five, an
+    /// arm whose depth is its width (no `depth`) with a proximal profile only and a child
+    /// offset off the bone axis, a hand with the default length and width.
+    const SHAPED: &str = r#"
+name = "shaped"
+[[joint]]
+name = "trunk"
+offset = [0.0, 1.0, 0.0]
+dofs = "yxz"
+shape = "trunk"
+primitives = [
+  { centre = [-0.05, 0.0, 0.0], radii = [0.09, 0.07, 0.06] },
+  { centre = [0.05, 0.05, 0.01], radii = [0.09, 0.07, 0.06], rotation = [10.0, 20.0, -15.0] },
+  { centre = [0.0, 0.12, -0.01], radii = [0.10, 0.07, 0.07] },
+  { centre = [0.0, 0.2, 0.0], radii = [0.08, 0.07, 0.06] },
+]
+[[joint]]
+name = "arm"
+parent = "trunk"
+offset = [0.16, 0.15, 0.03]
+rotation = [0.0, 0.0, 80.0]
+dofs = "zxy"
+limits = [[-90, 90], [-90, 90], [-60, 60]]
+shape = "arm"
+primitives = [
+  { centre = [0.0, -0.02, 0.0], radii = [0.05, 0.06, 0.05] },
+  { centre = [0.005, -0.12, 0.0], radii = [0.045, 0.06, 0.04] },
+  { centre = [0.0, -0.22, 0.01], radii = [0.035, 0.06, 0.035] },
+]
+[[joint]]
+name = "hand"
+parent = "arm"
+offset = [0.02, -0.28, -0.01]
+dofs = "xz"
+limits = [[-60, 60], [-30, 30]]
+primitives = [
+  { centre = [0.0, -0.04, 0.0], radii = [0.02, 0.05, 0.04] },
+]
+[shape.trunk]
+length = { bounds = [0.5, 2.0] }
+width = { bounds = [0.5, 2.0], prior = 0.1 }
+depth = { bounds = [0.5, 2.0] }
+proximal = { bounds = [0.6, 1.6] }
+distal = { bounds = [0.6, 1.6] }
+[shape.arm]
+length = { bounds = [0.5, 2.0] }
+width = { bounds = [0.5, 2.0] }
+proximal = { bounds = [0.6, 1.6] }
+"#;
+
+    #[test]
+    fn every_shape_coefficient_matches_finite_differences() {
+        let model = Model::from_toml_str(SHAPED, "shaped.toml").expect("test model");
+        let names = model.layout().names();
+        for name in [
+            "trunk.depth",
+            "trunk.proximal",
+            "trunk.distal",
+            "arm.proximal",
+            "hand.width",
+        ] {
+            assert!(names.iter().any(|n| n == name), "{name} in {names:?}");
+        }
+        assert!(!names.iter().any(|n| n == "arm.depth" || n == "arm.distal"));
+        let mut rng = StdRng::seed_from_u64(23);
+        let n = model.layout().pose_len();
+        for trial in 0..6 {
+            let pose = random_pose(&model, &mut rng, 0.8, 0.2);
+            let mut params = pose.to_params(&model.neutral_shape());
+            // Profiles well away from 1, sizes off 1 both ways.
+            for (k, c) in model.layout().shape_coefficients().iter().enumerate() {
+                params[n + k] = if c.kind.is_size() {
+                    rng.random_range(0.75..1.3)
+                } else if trial % 2 == 0 {
+                    rng.random_range(0.65..0.9)
+                } else {
+                    rng.random_range(1.15..1.5)
+                };
+            }
+            check_state(&model, &params, &mut rng, 60);
+            check_joint_positions(&model, &params);
+        }
+    }
+
+    #[test]
+    fn wider_parent_carries_its_children_apart() {
+        let model = Model::from_toml_str(SHAPED, "shaped.toml").expect("test model");
+        let layout = model.layout();
+        let arm = model.segment_index("arm").unwrap();
+        let mut params = model.rest_pose().to_params(&model.neutral_shape());
+        let before = PosedModel::from_params(&model, &params).joint_position(arm);
+        let width = layout.index_of("trunk.width").unwrap();
+        params[width] = 1.5;
+        let after = PosedModel::from_params(&model, &params).joint_position(arm);
+        // The shoulder is 0.16 m off the trunk's axis, at the profile's 1 (no profile set).
+        assert!(
+            (after.x - before.x - 0.08).abs() < 1e-9,
+            "{before} -> {after}"
+        );
+        assert!((after.y - before.y).abs() < 1e-12 && (after.z - before.z).abs() < 1e-12);
+    }
+
     #[test]
     fn spatial_gradient_matches_finite_differences() {
-        let model = Model::human();
+        let shaped = Model::from_toml_str(SHAPED, "shaped.toml").expect("test model");
         let mut rng = StdRng::seed_from_u64(3);
-        let pose = random_pose(&model, &mut rng, 0.8, 0.1);
-        let posed = PosedModel::new(&model, &pose, &model.neutral_shape());
-        for (p, s) in sample_surface(&posed, 50, &mut rng) {
+        for model in [Model::human(), shaped] {
+            let pose = random_pose(&model, &mut rng, 0.8, 0.1);
+            let shape = Shape {
+                coefficients: (0..model.layout().shape_len())
+                    .map(|_| rng.random_range(0.7..1.4))
+                    .collect(),
+            };
+            spatial_gradient_at(&model, &PosedModel::new(&model, &pose, &shape), &mut rng);
+        }
+    }
+
+    fn spatial_gradient_at(model: &Model, posed: &PosedModel, rng: &mut StdRng) {
+        assert!(model.segments().len() == posed.model().segments().len());
+        for (p, s) in sample_surface(posed, 50, rng) {
             let (_, g) = posed.segment_field_with_gradient(s, &p);
             let fd = central_difference(
                 |q| posed.segment_field(s, &Point3::new(q[0], q[1], q[2])),
@@ -722,36 +1149,41 @@ mod tests {
                 let mut params = pose.to_params(&model.neutral_shape());
                 let n = model.layout().pose_len();
                 params[n..].copy_from_slice(&random_shape(&model, &mut rng));
-                let posed = PosedModel::from_params(&model, &params);
-                let cols = model.layout().len();
-                let mut jac = Vec::new();
-                for j in 0..model.segments().len() {
-                    let p = posed.joint_position_with_jacobian(j, &mut jac);
-                    assert_eq!(p, posed.joint_position(j));
-                    let mut analytic = vec![0.0; 3 * cols];
-                    for (c, d) in posed.segment_columns(j).iter().zip(&jac) {
-                        for k in 0..3 {
-                            analytic[k * cols + c] += d[k];
-                        }
-                    }
-                    let mut numeric = vec![0.0; 3 * cols];
-                    for k in 0..3 {
-                        let d = central_difference(
-                            |q| PosedModel::from_params(&model, q).joint_position(j)[k],
-                            &params,
-                            1e-6,
-                        );
-                        numeric[k * cols..(k + 1) * cols].copy_from_slice(&d);
-                    }
-                    let check = compare_jacobians(&analytic, &numeric, cols);
-                    assert!(
-                        check.max_relative_error < 1e-6,
-                        "{} joint {}: {check:?}",
-                        model.name,
-                        model.skeleton().joints()[j].name
-                    );
+                check_joint_positions(&model, &params);
+            }
+        }
+    }
+
+    /// Analytic vs central-difference Jacobian of every joint position at `params`.
+    fn check_joint_positions(model: &Model, params: &[f64]) {
+        let posed = PosedModel::from_params(model, params);
+        let cols = model.layout().len();
+        let mut jac = Vec::new();
+        for j in 0..model.segments().len() {
+            let p = posed.joint_position_with_jacobian(j, &mut jac);
+            assert_eq!(p, posed.joint_position(j));
+            let mut analytic = vec![0.0; 3 * cols];
+            for (c, d) in posed.segment_columns(j).iter().zip(&jac) {
+                for k in 0..3 {
+                    analytic[k * cols + c] += d[k];
                 }
             }
+            let mut numeric = vec![0.0; 3 * cols];
+            for k in 0..3 {
+                let d = central_difference(
+                    |q| PosedModel::from_params(model, q).joint_position(j)[k],
+                    params,
+                    1e-6,
+                );
+                numeric[k * cols..(k + 1) * cols].copy_from_slice(&d);
+            }
+            let check = compare_jacobians(&analytic, &numeric, cols);
+            assert!(
+                check.max_relative_error < 1e-6,
+                "{} joint {}: {check:?}",
+                model.name,
+                model.skeleton().joints()[j].name
+            );
         }
     }
 

@@ -117,13 +117,13 @@ fn surface_box(posed: &PosedModel, s: usize) -> Option<(Vector3<f64>, Vector3<f6
         return None;
     }
     let reach = ((2.0 * range.len() as f64).ln() / 2.0).sqrt() / crate::primitive::CUTOFF_D.sqrt();
-    let scale = posed.segment_scale(s);
     let mut lo = Vector3::repeat(f64::INFINITY);
     let mut hi = Vector3::repeat(f64::NEG_INFINITY);
     for m in &model.primitives()[range] {
         let half = m.cutoff_half_extents() * reach;
-        lo = lo.inf(&(m.centre() - half).component_mul(&scale));
-        hi = hi.sup(&(m.centre() + half).component_mul(&scale));
+        let (a, b) = posed.segment_box(s, &(m.centre() - half), &(m.centre() + half));
+        lo = lo.inf(&a);
+        hi = hi.sup(&b);
     }
     Some((lo, hi))
 }

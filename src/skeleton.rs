@@ -7,9 +7,9 @@
 //! world_from_joint = world_from_parent · T(L_parent · offset) · R_rest · R_a1(θ1) · R_a2(θ2) · R_a3(θ3)
 //! ```
 //!
-//! where `offset` is the rest offset in the parent's frame, `L_parent = diag(1, ℓ, 1)`
-//! scales it along the parent's bone axis (the local **y** axis) by the parent segment's
-//! length coefficient ℓ, `R_rest` is the joint's rest orientation and `a1 a2 a3` its DOF
+//! where `offset` is the rest offset in the parent's frame, `L_parent` scales it as the
+//! parent segment's shape scales its flesh (along the bone axis, the local **y** axis,
+//! by its length; across it by its width, depth and profile: `crate::field`), `R_rest` is the joint's rest orientation and `a1 a2 a3` its DOF
 //! axis sequence (e.g. `zxy`, which maps one-to-one onto BVH channels). The root joint's
 //! position is the pose's root translation instead of an offset.
 //!
@@ -179,26 +179,24 @@ impl Skeleton {
     }
 
     /// Forward kinematics. `root_translation` is the root joint's world position (m),
-    /// `angles` the DOF angles (rad) and `length_of_joint[j]` the length coefficient of
-    /// the segment carried by joint `j` (scales its children's offsets along its bone
-    /// axis).
+    /// `angles` the DOF angles (rad) and `offsets[j]` joint `j`'s offset in its parent's
+    /// frame after the parent segment's shape (m; the root's is unused): the rest offset
+    /// scaled as the parent's flesh is (`crate::field`).
     pub fn pose(
         &self,
         root_translation: &Vector3<f64>,
         angles: &[f64],
-        length_of_joint: &[f64],
+        offsets: &[Vector3<f64>],
     ) -> PosedSkeleton {
         let mut world_from_joint: Vec<Isometry3<f64>> = Vec::with_capacity(self.joints.len());
         let mut dof_axes = vec![Vector3::zeros(); self.n_angles];
         let mut dof_pivots = vec![Point3::origin(); self.n_angles];
-        for joint in &self.joints {
+        for (j, joint) in self.joints.iter().enumerate() {
             let (origin, mut rotation) = match joint.parent {
                 Some(p) => {
                     let parent = &world_from_joint[p];
-                    let mut offset = joint.offset;
-                    offset[BONE_AXIS] *= length_of_joint[p];
                     (
-                        parent.transform_point(&Point3::from(offset)),
+                        parent.transform_point(&Point3::from(offsets[j])),
                         parent.rotation
                             * UnitQuaternion::from_rotation_matrix(&joint.rest_rotation),
                     )

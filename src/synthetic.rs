@@ -102,7 +102,7 @@ pub fn sample_surface(
         }
         let (s, m) = owners[idx];
         let (rot, origin) = posed.segment_frame(s);
-        let start = Point3::from(origin + rot * m.centre().component_mul(&posed.segment_scale(s)));
+        let start = Point3::from(origin + rot * posed.segment_point(s, m.centre()));
         if posed.field(&start).value <= LEVEL {
             continue;
         }

@@ -5,6 +5,13 @@ The models are data; this script is how they were made, so that a change of prop
 is a change of the tables below followed by a re-run:
 
     python3 tools/design_models.py            # rewrites models/*.toml
+    python3 tools/design_models.py --shape-space depth --out DIR   # another shape space
+
+`--shape-space` chooses the shape coefficients of each group (docs/method.md §1, the
+shape map): `basic` (length and width, as files without `[shape.<group>]` tables),
+`depth` (length, width and depth), `profile` (also a proximal and a distal cross-section
+scale on the trunk and limbs: the shipped choice; the measurements that chose it are in
+BENCHMARKS.md, "The shape space"). Without `--out` the shipped files are rewritten.
 
 Each limb or trunk segment is described by *stations* along its bone: the wanted
 half-width across (x) and half-depth (z) of the skin there. One metaball is placed per
@@ -17,6 +24,7 @@ World frame of the rest pose: y up, z forward (the subject faces +z), x to the s
 left. Segment frames carry the bone along local y.
 """
 
+import argparse
 import math
 import os
 
@@ -183,6 +191,7 @@ class Body:
         self.world = {}  # name -> (position, orientation)
         self.presets = {}
         self.poses = {}  # name -> {angle name: degrees}
+        self.shape = {}  # group -> {coefficient: (lower, upper, prior sd)}
 
     def joint(self, name, parent, position, orientation, dofs, limits, shape, prims):
         """position / orientation: the joint frame in the world at rest."""
@@ -252,6 +261,15 @@ class Body:
             out.append(f'[poses.{name}]')
             for param, value in angles.items():
                 out.append(f'"{param}" = {value:g}')
+        if self.shape:
+            out.insert(out.index('[presets]'), '')
+        for group, coefficients in self.shape.items():
+            block = [f'[shape.{group}]']
+            for name, (lo, hi, sd) in coefficients.items():
+                block.append(f'{name} = {{ bounds = [{lo:g}, {hi:g}], prior = {sd:g} }}')
+            block.append('')
+            i = out.index('[presets]')
+            out[i:i] = block
         with open(path, 'w') as f:
             f.write('\n'.join(out) + '\n')
         print(f'{path}: {len(self.joints)} joints, {n_prims} metaballs')
@@ -345,7 +363,34 @@ def human():
     b.poses["stride_right"] = {{"l": "r", "r": "l"}[k[0]] + k[1:]: v for k, v in stride.items()}
     b.poses["arms_out"] = {"l_upper_arm.z": 70, "r_upper_arm.z": -70, "l_forearm.x": -30,
                            "r_forearm.x": -30}
+    b.shape = human_shape_space(SHAPE_SPACE)
     return b
+
+
+# Bounds and prior standard deviations of the human's shape coefficients (unitless, 1 =
+# the tables above). Sizes from 0.4 to 3 times the model's, for children, tall adults
+# and cartoon characters; proportions held by the priors, which the fit applies around the body's
+# measured size (the initialization's shape).
+SIZE = {"length": (0.4, 3.0, 0.08), "width": (0.4, 3.0, 0.15), "depth": (0.4, 3.0, 0.15)}
+PROFILE = {"proximal": (0.6, 1.6, 0.12), "distal": (0.6, 1.6, 0.12)}
+HUMAN_GROUPS = ["pelvis", "abdomen", "chest", "neck", "head", "clavicle", "upper_arm", "forearm",
+                "hand", "thigh", "shin", "foot"]
+# Groups whose cross-section changes along the bone in people (the trunk's waist, the
+# limbs' taper); the head, hands, feet and clavicles keep a fixed profile.
+HUMAN_PROFILED = ["pelvis", "abdomen", "chest", "neck", "upper_arm", "forearm", "thigh", "shin"]
+SHAPE_SPACE = "profile"
+
+
+def human_shape_space(space):
+    if space == "basic":
+        return {}
+    out = {}
+    for g in HUMAN_GROUPS:
+        c = dict(SIZE)
+        if space == "profile" and g in HUMAN_PROFILED:
+            c.update(PROFILE)
+        out[g] = c
+    return out
 
 
 # ---------------------------------------------------------------- the quadruped
@@ -405,6 +450,12 @@ def quadruped():
 
 
 if __name__ == "__main__":
-    here = os.path.join(os.path.dirname(os.path.abspath(__file__)), "..", "models")
+    parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    parser.add_argument("--shape-space", choices=["basic", "depth", "profile"], default=SHAPE_SPACE)
+    parser.add_argument("--out", help="folder for the model files (default: the repository's models/)")
+    args = parser.parse_args()
+    SHAPE_SPACE = args.shape_space
+    here = args.out or os.path.join(os.path.dirname(os.path.abspath(__file__)), "..", "models")
+    os.makedirs(here, exist_ok=True)
     human().write(os.path.join(here, "human.toml"))
     quadruped().write(os.path.join(here, "quadruped.toml"))

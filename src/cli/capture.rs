@@ -542,7 +542,7 @@ pub fn run(args: CaptureArgs) -> anyhow::Result<()> {
     let clicks = match &options.init_source {
         InitSource::File(p) => Some(p.clone()),
         InitSource::Auto => Some(args.capture.join("init.json")).filter(|p| p.is_file()),
-        InitSource::Automatic => None,
+        InitSource::Automatic | InitSource::Given { .. } => None,
     };
     if let Some(path) = clicks {
         softcap::pipeline::read_clicks(&path, &capture, &model)?;

@@ -4,10 +4,12 @@ use std::path::PathBuf;
 
 use anyhow::Context;
 use clap::{Args as ClapArgs, ValueEnum};
-use softcap::fit::{FitOptions, Frame, SequenceLayout, fit};
 use softcap::io::{ply, pose as pose_io};
-use softcap::observation::PointCloud;
-use softcap::pose::Pose;
+use softcap::observation::{FrameObservations, PointCloud};
+use softcap::pipeline::{
+    CaptureOptions, Flag, InitOptions, InitSource, ObservedSequence, Progress, ShapePolicy,
+    reconstruct_sequence,
+};
 use softcap::skeleton::Axis;
 
 /// The world's up axis.
@@ -53,6 +55,10 @@ pub struct FitArgs {
 /// Points a fit needs per free parameter: fewer leave the pose undetermined.
 const POINTS_PER_PARAMETER: usize = 3;
 
+/// Fits the cloud by the capture's own pipeline on a one-frame sequence of points all
+/// round the body (`softcap::pipeline::reconstruct_sequence`): the same initialization,
+/// robust global fit, priors, bounds and trust as `softcap capture`, so a scan is fitted
+/// as well-posed as a capture is.
 pub fn run(args: FitArgs) -> anyhow::Result<()> {
     let mut inputs = vec![args.cloud.as_path(), args.model.as_path()];
     inputs.extend(args.init.as_deref());
@@ -68,97 +74,102 @@ pub fn run(args: FitArgs) -> anyhow::Result<()> {
             cloud.dropped
         );
     }
-    let (start, shape) = match &args.init {
-        Some(p) => pose_io::read_pose(p, &model)?,
-        None => {
-            // Automatic initialization on the cloud alone: facings and start poses,
-            // ranked by the share of points near the skin.
-            let observations = softcap::observation::FrameObservations {
-                points: Some(cloud.clone()),
-                ..Default::default()
+    let (init_source, shape) = match &args.init {
+        Some(p) => {
+            let (pose, shape) = pose_io::read_pose(p, &model)?;
+            let policy = if args.shape {
+                ShapePolicy::Fit
+            } else {
+                ShapePolicy::Fixed(shape.clone())
             };
-            let judge = softcap::pipeline::Judge::new(Vec::new(), None, Some(&cloud), 0.02);
-            let neutral = (!args.shape).then(|| model.neutral_shape());
-            let frame = softcap::pipeline::init::InitFrame {
-                name: &args.cloud.display().to_string(),
-                observations: &observations,
-                judge: &judge,
-                seen_from: None,
-                clicks: None,
-                shape: neutral.as_ref(),
-                extra_starts: Vec::new(),
-            };
-            let found = softcap::pipeline::init::initialize(
-                &model,
-                &frame,
-                &softcap::pipeline::InitOptions {
-                    min_score: 0.0,
-                    ..Default::default()
-                },
-            )
-            .with_context(|| args.cloud.display().to_string())?;
-            (found.best.pose, found.best.shape)
+            (InitSource::Given { pose, shape }, policy)
         }
+        None if args.shape => (InitSource::Automatic, ShapePolicy::Fit),
+        None => (
+            InitSource::Automatic,
+            ShapePolicy::Fixed(model.neutral_shape()),
+        ),
     };
-    let mut free: Vec<usize> = match &args.preset {
-        Some(name) => model
-            .preset(name)
-            .with_context(|| {
-                format!(
-                    "model `{}` has no preset `{name}` (it has: {})",
-                    model.name,
-                    model.preset_names().collect::<Vec<_>>().join(", ")
-                )
-            })?
-            .iter()
-            .copied()
-            .filter(|&i| i < layout.pose_len())
-            .collect(),
-        None => (0..layout.pose_len()).collect(),
+    let free_pose: Option<Vec<usize>> = match &args.preset {
+        Some(name) => Some(
+            model
+                .preset(name)
+                .with_context(|| {
+                    format!(
+                        "model `{}` has no preset `{name}` (it has: {})",
+                        model.name,
+                        model.preset_names().collect::<Vec<_>>().join(", ")
+                    )
+                })?
+                .iter()
+                .copied()
+                .filter(|&i| i < layout.pose_len())
+                .collect(),
+        ),
+        None => None,
     };
-    if args.shape {
-        free.extend(layout.pose_len()..layout.len());
-    }
-    let needed = POINTS_PER_PARAMETER * free.len();
+    let free = free_pose.as_ref().map_or(layout.pose_len(), Vec::len)
+        + if args.shape { layout.shape_len() } else { 0 };
+    let needed = POINTS_PER_PARAMETER * free;
     anyhow::ensure!(
         cloud.points().len() >= needed,
-        "{}: {} usable points for a fit of {} parameters; it needs at least {needed} ({POINTS_PER_PARAMETER} per parameter)",
+        "{}: {} usable points for a fit of {free} parameters; it needs at least {needed} ({POINTS_PER_PARAMETER} per parameter)",
         args.cloud.display(),
         cloud.points().len(),
-        free.len()
     );
-    let seq = SequenceLayout::new(&model, 1);
-    let frames = [Frame {
-        observations: vec![&cloud],
-    }];
-    let result = fit(
-        &model,
-        &frames,
-        &seq.assemble(&[start.to_params(&shape)]),
-        &seq.in_every_frame(&free),
-        &FitOptions::default(),
-    );
-    let (pose, shape) = Pose::from_params(layout, &seq.frame_params(&result.params, 0));
-    for (residual, r) in &result.stages {
-        println!(
-            "stage {residual:?}: {} iterations, cost {:.4e} -> {:.4e}, {:?}",
-            r.iterations, r.initial_cost, r.final_cost, r.termination
-        );
-    }
+    let defaults = CaptureOptions::default();
+    let options = CaptureOptions {
+        init_source,
+        shape,
+        free_pose,
+        // A start is always found; the fit's trust decides whether it is kept.
+        init: InitOptions {
+            min_score: 0.0,
+            ..defaults.init.clone()
+        },
+        keypoints: None,
+        ..defaults
+    };
+    let n_points = cloud.points().len();
+    let sequence = ObservedSequence::scans(vec![FrameObservations {
+        points: Some(cloud),
+        ..Default::default()
+    }]);
+    let result = reconstruct_sequence(&sequence, &model, &options, &mut |p| {
+        if let Progress::Stage { stage, .. } = p {
+            eprintln!("{stage}…");
+        }
+    })
+    .with_context(|| format!("fitting {}", args.cloud.display()))?;
+    let frame = &result.frames[0];
     println!(
-        "{} points, {:.1} % within {:.0} mm of the fitted skin",
-        cloud.points().len(),
-        result.inlier_fraction[0] * 100.0,
-        FitOptions::default().inlier_distance * 1e3,
+        "{n_points} points, {:.1} % within {:.0} mm of the fitted skin",
+        frame.agreement.inliers.unwrap_or(f64::NAN) * 100.0,
+        options.trust.inlier_distance * 1e3,
     );
-    // A failed fit writes no pose file: one would look like a result.
-    if let Some(why) = result.failure {
+    // A failed fit writes no pose file: one would look like a result. A shape
+    // coefficient on its bound is said, and the pose written.
+    let fatal: Vec<String> = frame
+        .flags
+        .iter()
+        .filter(|f| !matches!(f, Flag::ShapeOnBound { .. }))
+        .map(ToString::to_string)
+        .collect();
+    for flag in frame
+        .flags
+        .iter()
+        .filter(|f| matches!(f, Flag::ShapeOnBound { .. }))
+    {
+        eprintln!("warning: {flag}");
+    }
+    if !fatal.is_empty() {
         anyhow::bail!(
-            "the fit failed: {why}; no pose written to {}",
+            "the fit failed: {}; no pose written to {}",
+            fatal.join("; "),
             args.output.display()
         );
     }
-    pose_io::write_pose(&args.output, &model, &pose, &shape)?;
+    pose_io::write_pose(&args.output, &model, &frame.pose, &result.shape)?;
     println!("pose written to {}", args.output.display());
     Ok(())
 }

@@ -29,7 +29,8 @@
 //! the number and weight of the observations):
 //!
 //! * a weak prior `½ s Σ (x_k − x_k⁰)²` holding each free parameter near a reference
-//!   (pose and shape parameters each with their own stiffness), for the directions the
+//!   (pose and shape parameters each with their own stiffness, a shape coefficient's
+//!   weighted by its model file's prior standard deviation), for the directions the
 //!   data do not determine;
 //! * the constant-angular-speed prior of the global fit (paper §5),
 //!   `½ s Σ_f Σ_k (x_{f+1,k} − 2 x_{f,k} + x_{f−1,k})²` over every pose parameter of
@@ -296,14 +297,22 @@ pub struct FitProblem<'a> {
     smoothness: Option<Smoothness>,
 }
 
-/// `½ s Σ_k (x_k − reference_k)²` over the free parameters, with one `s` for pose and
-/// one for shape parameters.
+/// `½ Σ_k s_k (x_k − reference_k)²` over the free parameters, with one `s` for pose
+/// parameters and one for shape coefficients, each of these times its
+/// [`prior_weight`].
 struct Prior {
     reference: Vec<f64>,
     pose_relative: f64,
     shape_relative: f64,
     /// `(s_pose, s_shape)`, fixed at the first assembly.
     stiffness: Option<(f64, f64)>,
+}
+
+/// The weight of a shape coefficient's prior, `(σ₀ / σ)²` for its model file's standard
+/// deviation `σ` ([`crate::pose::ShapeCoefficient::prior_sd`]) against the default
+/// `σ₀`: a coefficient that varies less among bodies is held more firmly.
+fn prior_weight(sd: f64) -> f64 {
+    (crate::pose::DEFAULT_PRIOR_SD / sd).powi(2)
 }
 
 /// `½ s Σ_f Σ_k (x_{f+1,k} − 2 x_{f,k} + x_{f−1,k})²` over the pose parameters.
@@ -644,8 +653,13 @@ impl<'a> FitProblem<'a> {
                     prior.shape_relative * mean_diagonal(true),
                 )
             });
+            let coefficients = self.model.layout().shape_coefficients();
             for (k, &i) in free.iter().enumerate() {
-                let s = if is_shape[k] { s_shape } else { s_pose };
+                let s = if is_shape[k] {
+                    s_shape * prior_weight(coefficients[i].prior_sd)
+                } else {
+                    s_pose
+                };
                 if s == 0.0 {
                     continue;
                 }
@@ -1016,28 +1030,28 @@ pub fn fit_pose(
     free: Option<&[usize]>,
     options: &FitOptions,
 ) -> (Pose, FitResult) {
-    let (pose, _, result) = fit_frame(model, observations, start, shape, free, false, options);
+    let (pose, _, result) = fit_frame(model, observations, start, shape, free, &[], options);
     (pose, result)
 }
 
-/// [`fit_pose`] that also fits the shape when `with_shape`; returns the fitted pose and
-/// shape.
+/// [`fit_pose`] that also fits the shape coefficients `free_shape` (indices into
+/// [`Shape::coefficients`]); returns the fitted pose and shape.
 pub fn fit_frame(
     model: &Model,
     observations: &[&dyn ObservationSet],
     start: &Pose,
     shape: &Shape,
     free: Option<&[usize]>,
-    with_shape: bool,
+    free_shape: &[usize],
     options: &FitOptions,
 ) -> (Pose, Shape, FitResult) {
     let seq = SequenceLayout::new(model, 1);
     let all: Vec<usize> = (0..model.layout().pose_len()).collect();
     let mut free = seq.in_every_frame(free.unwrap_or(&all));
-    if with_shape {
-        free.extend(0..seq.shape_len);
-        free.sort_unstable();
-    }
+    // Shape coefficient k is global index k of a one-frame sequence.
+    free.extend(free_shape.iter().copied().filter(|&k| k < seq.shape_len));
+    free.sort_unstable();
+    free.dedup();
     let frames = [Frame {
         observations: observations.to_vec(),
     }];

@@ -984,7 +984,7 @@ mod tests {
         let text = format!(
             r#"{{ "format": "softcap-result", "version": 1, "softcap": "0.1.0",
               "model": "human", "up": "z", "cameras": ["01", "02"],
-              "shape": {{ "pelvis.length": 1.02, "thigh.width": 0.2004, "chest.width": 0.97 }},
+              "shape": {{ "pelvis.length": 1.02, "thigh.width": 0.4004, "chest.width": 0.97 }},
               "frames": [{frames}],
               "initialization": {{ "frame": "000000", "clicks": null, "score": 0.82,
                                    "hypotheses": [ {{ "start": "rest", "yaw_deg": 0.0, "score": 0.82 }} ] }},

@@ -10,10 +10,17 @@
 //! rotation = [0.0, 0.0, 0.0]      # rest orientation, degrees about parent x, then y, then z
 //! dofs = "yxz"                    # 0–3 distinct axes, applied in order (BVH channel order)
 //! limits = [[-180, 180], …]       # degrees, one [lower, upper] per DOF; omit for unbounded
-//! shape = "pelvis"                # shape group; equal groups share length/width (left/right ties)
+//! shape = "pelvis"                # shape group; equal groups share its coefficients (left/right ties)
 //! primitives = [                  # metaballs in this joint's segment frame (bone along y)
 //!   { centre = [0.0, 0.05, 0.0], radii = [0.12, 0.08, 0.09], rotation = [0.0, 0.0, 0.0] },
 //! ]
+//!
+//! [shape.thigh]                   # optional: the group's coefficients (default: length and
+//! length = { bounds = [0.7, 1.4], prior = 0.06 }   # width, bounds [0.2, 5]); each needs
+//! width = { bounds = [0.6, 1.7], prior = 0.12 }    # bounds holding 1, and may give its
+//! depth = { bounds = [0.6, 1.7] }                  # prior standard deviation
+//! proximal = { bounds = [0.7, 1.4] }               # (docs/method.md §1, the shape map)
+//! distal = { bounds = [0.7, 1.4] }
 //!
 //! [presets]
 //! upper_body = ["pelvis.tx", "pelvis.ty", …]   # parameter names a preset frees
@@ -34,7 +41,9 @@ use serde::Deserialize;
 use toml::Spanned;
 
 use super::{Model, Segment};
-use crate::pose::ParamLayout;
+use crate::pose::{
+    DEFAULT_PRIOR_SD, ParamLayout, SHAPE_MAX, SHAPE_MIN, ShapeCoefficient, ShapeKind,
+};
 use crate::primitive::Metaball;
 use crate::skeleton::{Axis, Dof, Joint, Skeleton, rest_rotation_from_degrees};
 
@@ -110,6 +119,54 @@ pub enum ModelErrorKind {
     UnknownPresetParam { preset: String, param: String },
     #[error("pose `{pose}` names `{param}`, which is not a joint angle of the model")]
     UnknownPoseAngle { pose: String, param: String },
+    #[error("[shape.{group}]: no joint has `shape = \"{group}\"` (shape groups: {known})")]
+    UnknownShapeGroup { group: String, known: String },
+    #[error(
+        "[shape.{group}]: `{name}` is not a shape coefficient (use length, width, depth, proximal, distal)"
+    )]
+    UnknownShapeCoefficient { group: String, name: String },
+    #[error(
+        "[shape.{group}]: the group has no `{kind}`; every shape group has a length and a width"
+    )]
+    MissingShapeCoefficient { group: String, kind: &'static str },
+    #[error(
+        "[shape.{group}]: `{kind}` has no bounds; give `{kind} = {{ bounds = [lower, upper] }}` (unitless, holding 1)"
+    )]
+    NoShapeBounds { group: String, kind: &'static str },
+    #[error(
+        "[shape.{group}]: `{kind}` bounds [{lower}, {upper}] must be finite, positive and hold 1 (the model file's own size)"
+    )]
+    BadShapeBounds {
+        group: String,
+        kind: &'static str,
+        lower: f64,
+        upper: f64,
+    },
+    #[error(
+        "[shape.{group}]: `{kind}` prior {value} must be a positive standard deviation (unitless, e.g. 0.1 for 10 %)"
+    )]
+    BadShapePrior {
+        group: String,
+        kind: &'static str,
+        value: f64,
+    },
+    #[error(
+        "[shape.{group}]: `{kind}` needs a profile along the bone, but the metaballs of joint `{joint}` all lie at one place along it"
+    )]
+    FlatProfile {
+        group: String,
+        kind: &'static str,
+        joint: String,
+    },
+    #[error(
+        "joint `{joint}` shares shape group `{group}` with joint `{first}`, but {why}: a tie joins segments that are alike (a left and a right limb); give `{joint}` a shape group of its own"
+    )]
+    UnlikeTie {
+        group: String,
+        first: String,
+        joint: String,
+        why: String,
+    },
 }
 
 #[derive(Deserialize)]
@@ -124,6 +181,15 @@ struct FileModel {
     presets: BTreeMap<String, Vec<Spanned<String>>>,
     #[serde(default)]
     poses: BTreeMap<String, BTreeMap<Spanned<String>, Spanned<f64>>>,
+    #[serde(default)]
+    shape: BTreeMap<Spanned<String>, BTreeMap<Spanned<String>, Spanned<FileCoefficient>>>,
+}
+
+#[derive(Deserialize)]
+#[serde(deny_unknown_fields)]
+struct FileCoefficient {
+    bounds: Option<[f64; 2]>,
+    prior: Option<f64>,
 }
 
 #[derive(Deserialize)]
@@ -135,7 +201,7 @@ struct FileJoint {
     rotation: Option<Spanned<[f64; 3]>>,
     dofs: Option<Spanned<String>>,
     limits: Option<Spanned<Vec<[f64; 2]>>>,
-    shape: Option<String>,
+    shape: Option<Spanned<String>>,
     #[serde(default)]
     primitives: Vec<Spanned<FilePrimitive>>,
 }
@@ -226,6 +292,190 @@ pub const MAX_OFFSET: f64 = 100.0;
 /// with them (a 10 000-joint model needs gigabytes for one frame's normal equations).
 pub const MAX_JOINTS: usize = 500;
 pub const MAX_METABALLS: usize = 20_000;
+/// The least extent of a segment's metaball centres along its bone for a profile, m.
+const MIN_AXIAL_SPAN: f64 = 1e-3;
+/// How closely (m) the metaballs of segments sharing a shape group must agree.
+const TIE_TOLERANCE: f64 = 1e-3;
+
+/// Every shape group's coefficients from its `[shape.<group>]` table, or length and
+/// width with the default bounds when it has none.
+fn shape_coefficients(
+    ctx: &Ctx,
+    file: &FileModel,
+    segments: &[Segment],
+    shape_groups: &[String],
+) -> Result<Vec<(String, Vec<ShapeCoefficient>)>, ModelError> {
+    for name in file.shape.keys() {
+        if !shape_groups.contains(name.get_ref()) {
+            return ctx.err(
+                Some(name.span()),
+                ModelErrorKind::UnknownShapeGroup {
+                    group: name.get_ref().clone(),
+                    known: shape_groups.join(", "),
+                },
+            );
+        }
+    }
+    let mut out = Vec::with_capacity(shape_groups.len());
+    for (g, group) in shape_groups.iter().enumerate() {
+        let Some((table_name, table)) = file.shape.iter().find(|(k, _)| k.get_ref() == group)
+        else {
+            let default = |kind| ShapeCoefficient {
+                group: g,
+                kind,
+                lower: SHAPE_MIN,
+                upper: SHAPE_MAX,
+                prior_sd: DEFAULT_PRIOR_SD,
+            };
+            out.push((
+                group.clone(),
+                vec![default(ShapeKind::Length), default(ShapeKind::Width)],
+            ));
+            continue;
+        };
+        let mut coefficients = Vec::with_capacity(table.len());
+        for (name, value) in table {
+            let Some(kind) = ShapeKind::from_name(name.get_ref()) else {
+                return ctx.err(
+                    Some(name.span()),
+                    ModelErrorKind::UnknownShapeCoefficient {
+                        group: group.clone(),
+                        name: name.get_ref().clone(),
+                    },
+                );
+            };
+            let kind_name = kind.name();
+            let span = Some(value.span());
+            let Some([lower, upper]) = value.get_ref().bounds else {
+                return ctx.err(
+                    span,
+                    ModelErrorKind::NoShapeBounds {
+                        group: group.clone(),
+                        kind: kind_name,
+                    },
+                );
+            };
+            if !(lower.is_finite()
+                && upper.is_finite()
+                && lower > 0.0
+                && lower <= 1.0
+                && upper >= 1.0)
+            {
+                return ctx.err(
+                    span,
+                    ModelErrorKind::BadShapeBounds {
+                        group: group.clone(),
+                        kind: kind_name,
+                        lower,
+                        upper,
+                    },
+                );
+            }
+            let prior_sd = value.get_ref().prior.unwrap_or(DEFAULT_PRIOR_SD);
+            if !(prior_sd.is_finite() && prior_sd > 0.0) {
+                return ctx.err(
+                    span,
+                    ModelErrorKind::BadShapePrior {
+                        group: group.clone(),
+                        kind: kind_name,
+                        value: prior_sd,
+                    },
+                );
+            }
+            if !kind.is_size()
+                && let Some(flat) = segments
+                    .iter()
+                    .find(|s| s.shape_group == g && s.axial_span.is_none())
+            {
+                return ctx.err(
+                    span,
+                    ModelErrorKind::FlatProfile {
+                        group: group.clone(),
+                        kind: kind_name,
+                        joint: flat.name.clone(),
+                    },
+                );
+            }
+            coefficients.push(ShapeCoefficient {
+                group: g,
+                kind,
+                lower,
+                upper,
+                prior_sd,
+            });
+        }
+        for kind in [ShapeKind::Length, ShapeKind::Width] {
+            if !coefficients.iter().any(|c| c.kind == kind) {
+                return ctx.err(
+                    Some(table_name.span()),
+                    ModelErrorKind::MissingShapeCoefficient {
+                        group: group.clone(),
+                        kind: kind.name(),
+                    },
+                );
+            }
+        }
+        out.push((group.clone(), coefficients));
+    }
+    Ok(out)
+}
+
+/// Segments sharing a shape group must be alike, so that one set of coefficients means
+/// the same on each: the same number of metaballs with the same radii, and centres
+/// equal up to a left–right mirror (x → −x), within [`TIE_TOLERANCE`].
+fn check_ties(
+    ctx: &Ctx,
+    file: &FileModel,
+    order: &[usize],
+    segments: &[Segment],
+    primitives: &[Metaball],
+    shape_groups: &[String],
+) -> Result<(), ModelError> {
+    for (g, group) in shape_groups.iter().enumerate() {
+        let members: Vec<usize> = (0..segments.len())
+            .filter(|&s| segments[s].shape_group == g)
+            .collect();
+        let Some((&first, rest)) = members.split_first() else {
+            continue;
+        };
+        let a = &primitives[segments[first].primitives.clone()];
+        for &s in rest {
+            let b = &primitives[segments[s].primitives.clone()];
+            let why = if a.len() != b.len() {
+                Some(format!(
+                    "it has {} metaballs and `{}` {}",
+                    b.len(),
+                    segments[first].name,
+                    a.len()
+                ))
+            } else {
+                a.iter().zip(b).enumerate().find_map(|(i, (p, q))| {
+                    let mirrored = Vector3::new(-q.centre().x, q.centre().y, q.centre().z);
+                    let same_centre = (p.centre() - q.centre()).amax() <= TIE_TOLERANCE
+                        || (p.centre() - mirrored).amax() <= TIE_TOLERANCE;
+                    let same_radii = (p.radii() - q.radii()).amax() <= TIE_TOLERANCE;
+                    (!(same_centre && same_radii)).then(|| {
+                        format!("their metaball {i} differs (centre or radii more than {:.0} mm apart, even mirrored)", TIE_TOLERANCE * 1e3)
+                    })
+                })
+            };
+            if let Some(why) = why {
+                let fj = &file.joints[order[s]];
+                let span = fj.shape.as_ref().map(|g| g.span()).or(Some(fj.name.span()));
+                return ctx.err(
+                    span,
+                    ModelErrorKind::UnlikeTie {
+                        group: group.clone(),
+                        first: segments[first].name.clone(),
+                        joint: segments[s].name.clone(),
+                        why,
+                    },
+                );
+            }
+        }
+    }
+    Ok(())
+}
 
 fn build(ctx: &Ctx, file: FileModel) -> Result<Model, ModelError> {
     if file.name.trim().is_empty() {
@@ -455,7 +705,10 @@ fn build(ctx: &Ctx, file: FileModel) -> Result<Model, ModelError> {
             .collect();
         layout_dofs.extend(dofs.iter().map(|d| (d.name.clone(), d.lower, d.upper)));
 
-        let group = fj.shape.clone().unwrap_or_else(|| name.clone());
+        let group = fj
+            .shape
+            .as_ref()
+            .map_or_else(|| name.clone(), |g| g.get_ref().clone());
         let shape_group = match shape_groups.iter().position(|g| *g == group) {
             Some(g) => g,
             None => {
@@ -505,12 +758,27 @@ fn build(ctx: &Ctx, file: FileModel) -> Result<Model, ModelError> {
             bound_max = bound_max.sup(&(m.centre() + half));
             primitives.push(m);
         }
+        let mine = &primitives[start..];
+        let along = |m: &Metaball| m.centre()[crate::skeleton::BONE_AXIS];
+        let near = mine
+            .iter()
+            .map(along)
+            .min_by(|a, b| a.abs().total_cmp(&b.abs()));
+        let far = mine
+            .iter()
+            .map(along)
+            .max_by(|a, b| a.abs().total_cmp(&b.abs()));
+        let axial_span = match (near, far) {
+            (Some(a), Some(b)) if (b - a).abs() >= MIN_AXIAL_SPAN => Some((a, b)),
+            _ => None,
+        };
         segments.push(Segment {
             name: name.clone(),
             shape_group,
             primitives: start..primitives.len(),
             bound_min,
             bound_max,
+            axial_span,
         });
         joints.push(Joint {
             name,
@@ -522,8 +790,10 @@ fn build(ctx: &Ctx, file: FileModel) -> Result<Model, ModelError> {
         });
     }
 
+    check_ties(ctx, &file, &order, &segments, &primitives, &shape_groups)?;
+    let groups = shape_coefficients(ctx, &file, &segments, &shape_groups)?;
     let root_name = joints[0].name.clone();
-    let layout = ParamLayout::new(&root_name, &layout_dofs, &shape_groups);
+    let layout = ParamLayout::new(&root_name, &layout_dofs, &groups);
     let mut presets = BTreeMap::new();
     for (preset, params) in &file.presets {
         let mut indices = Vec::with_capacity(params.len());

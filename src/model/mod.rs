@@ -29,10 +29,15 @@ pub struct Segment {
     pub shape_group: usize,
     /// The segment's metaballs, as a range of [`Model::primitives`].
     pub primitives: Range<usize>,
-    /// Axis-aligned box, in the segment's unscaled frame (`z = D⁻¹ y`), holding every
-    /// metaball's cutoff ellipsoid; empty segments have `min > max`.
+    /// Axis-aligned box, in the segment's unscaled frame (`z`, the model file's), holding
+    /// every metaball's cutoff ellipsoid; empty segments have `min > max`.
     pub bound_min: Vector3<f64>,
     pub bound_max: Vector3<f64>,
+    /// Where the segment's profile (`proximal`, `distal` coefficients) is anchored: the
+    /// bone-axis coordinates (m, unscaled frame) of its metaball centres nearest to and
+    /// farthest from the joint, `(proximal, distal)`; `None` when they lie within 1 mm of
+    /// each other (a profile needs an extent along the bone).
+    pub axial_span: Option<(f64, f64)>,
 }
 
 /// An articulated soft object model. Units: metres and radians.
@@ -84,8 +89,8 @@ impl Model {
         &self.primitives
     }
 
-    /// Shape group names; group `g` owns shape coefficients `2g` (length) and `2g + 1`
-    /// (width).
+    /// Shape group names; the coefficients of group `g` are the
+    /// [`crate::pose::ShapeCoefficient`]s of the layout with `group == g`.
     pub fn shape_groups(&self) -> &[String] {
         &self.shape_groups
     }

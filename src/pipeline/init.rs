@@ -364,6 +364,45 @@ pub struct InitOptions {
     /// The limb search's fit of one limb. Default: wide stages on every 4th observation
     /// (at most 15 iterations), then `F − L` (at most 10).
     pub limb: FitOptions,
+    /// The shape coefficients a finalist's fit estimates (unless the shape is given).
+    /// Default [`InitShape::Sizes`].
+    pub shape: InitShape,
+}
+
+/// Which shape coefficients initialization estimates from its one frame.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum InitShape {
+    /// The lengths, widths and depths; the profiles stay at 1 until the global fit sees
+    /// every frame. One frame shows a body's size and build, but a profile (a thigh's
+    /// taper) only where a view sees that segment's outline well: estimated from one
+    /// frame, it swings with small changes of the frame (BENCHMARKS.md, "Initialization's
+    /// shape").
+    Sizes,
+    /// Every coefficient.
+    All,
+    /// None: the measured size only.
+    None,
+}
+
+impl InitOptions {
+    /// Indices of the shape coefficients a finalist's fit frees.
+    fn free_shape(&self, model: &Model, frame: &InitFrame) -> Vec<usize> {
+        if frame.shape.is_some() {
+            return Vec::new();
+        }
+        model
+            .layout()
+            .shape_coefficients()
+            .iter()
+            .enumerate()
+            .filter(|(_, c)| match self.shape {
+                InitShape::Sizes => c.kind.is_size(),
+                InitShape::All => true,
+                InitShape::None => false,
+            })
+            .map(|(k, _)| k)
+            .collect()
+    }
 }
 
 impl Default for InitOptions {
@@ -400,6 +439,7 @@ impl Default for InitOptions {
                 restarts: 0,
                 ..FitOptions::default()
             },
+            shape: InitShape::Sizes,
         }
     }
 }
@@ -455,6 +495,47 @@ pub struct InitFrame<'a> {
     pub extra_starts: Vec<Pose>,
 }
 
+/// The first frame fitted from a given start (pose and, unless `frame.shape` holds one,
+/// shape), without a search: [`InitOptions::full`]'s fit, judged like a finalist.
+pub fn from_start(
+    model: &Model,
+    frame: &InitFrame,
+    pose: &Pose,
+    shape: &Shape,
+    options: &InitOptions,
+) -> Initialization {
+    let sets = frame.observations.sets();
+    let (pose, fitted_shape, fit) = fit_frame(
+        model,
+        &sets,
+        pose,
+        shape,
+        None,
+        &options.free_shape(model, frame),
+        &options.full,
+    );
+    let agreement = frame
+        .judge
+        .agreement(&PosedModel::new(model, &pose, &fitted_shape));
+    let score = agreement.score();
+    let best = Candidate {
+        pose,
+        shape: fitted_shape,
+        agreement,
+        score,
+        iterations: fit.iterations(),
+    };
+    Initialization {
+        candidates: vec![best.clone()],
+        best,
+        hypotheses: vec![Hypothesis {
+            start: "given".into(),
+            yaw_deg: 0.0,
+            score,
+        }],
+    }
+}
+
 /// Finds the body in one frame (see the module documentation).
 pub fn initialize(
     model: &Model,
@@ -471,11 +552,13 @@ pub fn initialize(
         (Some(s), _, _) => s.clone(),
         (None, Some(cloud), _) => {
             let measured = height_scale(model, &body_extent(frame, cloud.points(), &up), &up);
-            scaled(measured, options.start_scale)
+            measured
+                .scaled(model.layout(), options.start_scale)
+                .clamped(model.layout())
         }
-        (None, None, Some(clicks)) => {
-            scaled(clicked_scale(model, &clicks.targets), options.start_scale)
-        }
+        (None, None, Some(clicks)) => clicked_scale(model, &clicks.targets)
+            .scaled(model.layout(), options.start_scale)
+            .clamped(model.layout()),
         (None, None, None) => {
             return Err(InitError::NoEvidence {
                 frame: frame.name.to_string(),
@@ -580,7 +663,7 @@ pub fn initialize(
             &start,
             &shape,
             None,
-            frame.shape.is_none(),
+            &options.free_shape(model, frame),
             &options.full,
         );
         let posed = PosedModel::new(model, &pose, &fitted_shape);
@@ -857,7 +940,7 @@ fn body_extent(frame: &InitFrame, points: &[Point3<f64>], up: &Vector3<f64>) -> 
     stereo.map_or((0.0, 0.0), |(l, h, _)| (l, h))
 }
 
-/// Every shape coefficient at the ratio of the body's height (`extent`, lowest and
+/// Every size coefficient at the ratio of the body's height (`extent`, lowest and
 /// highest point) to the model's rest height, within [0.4, 2.5].
 fn height_scale(model: &Model, extent: &(f64, f64), up: &Vector3<f64>) -> Shape {
     let rest = PosedModel::new(model, &model.rest_pose(), &model.neutral_shape());
@@ -868,20 +951,10 @@ fn height_scale(model: &Model, extent: &(f64, f64), up: &Vector3<f64>) -> Shape 
         Some(m) if m > 0.0 && seen > 0.0 => (seen / m).clamp(0.4, 2.5),
         _ => 1.0,
     };
-    Shape {
-        coefficients: vec![s; model.layout().shape_len()],
-    }
+    Shape::uniform(model.layout(), s).clamped(model.layout())
 }
 
-/// `shape` with every coefficient times `factor`.
-fn scaled(mut shape: Shape, factor: f64) -> Shape {
-    for c in &mut shape.coefficients {
-        *c *= factor;
-    }
-    shape
-}
-
-/// Every shape coefficient at the median ratio of the clicked joints' distances to the
+/// Every size coefficient at the median ratio of the clicked joints' distances to the
 /// same joints' distances in the model's rest pose, within [0.4, 2.5].
 fn clicked_scale(model: &Model, targets: &[JointTarget]) -> Shape {
     let rest = PosedModel::new(model, &model.rest_pose(), &model.neutral_shape());
@@ -901,7 +974,5 @@ fn clicked_scale(model: &Model, targets: &[JointTarget]) -> Shape {
         .copied()
         .unwrap_or(1.0)
         .clamp(0.4, 2.5);
-    Shape {
-        coefficients: vec![s; model.layout().shape_len()],
-    }
+    Shape::uniform(model.layout(), s).clamped(model.layout())
 }

@@ -38,7 +38,7 @@ pub use evidence::{
     CaptureEvidence, EvidenceOptions, FrameEvidence, ImageContourOptions, Lambdas, PointSource,
     SilhouetteSource, ViewContour, image_contours,
 };
-pub use init::{Candidate, Clicks, InitError, InitOptions, Initialization, read_clicks};
+pub use init::{Candidate, Clicks, InitError, InitOptions, InitShape, Initialization, read_clicks};
 pub use quality::{Agreement, Flag, Judge, TrustOptions};
 pub use resume::{Checkpoint, FrameState};
 pub use sequence::{CaptureSequence, ObservedSequence, Sequence, Views};
@@ -50,7 +50,7 @@ use crate::fit::track::{TrackOptions, predict};
 use crate::fit::{FitFailure, fit_pose};
 use crate::model::Model;
 use crate::observation::{FrameObservations, ObservationSet, Target};
-use crate::pose::{Pose, SHAPE_MAX, SHAPE_MIN, Shape};
+use crate::pose::{Pose, Shape};
 use crate::primitive::LEVEL;
 
 /// Why a sequence could not be reconstructed at all (a frame that fits badly is a
@@ -106,6 +106,9 @@ pub enum InitSource {
     File(PathBuf),
     /// Automatic, even when the capture has `init.json`.
     Automatic,
+    /// This pose and shape (e.g. a pose file's): the first frame is fitted from it,
+    /// without a search (the shape too, unless [`ShapePolicy::Fixed`]).
+    Given { pose: Pose, shape: Shape },
 }
 
 /// Whether the shape is estimated or given.
@@ -795,7 +798,16 @@ fn initialize(
             extra_starts: Vec::new(),
         };
         // Initialization errors name their frame.
-        init::initialize(model, &frame, &options.init)?
+        match &options.init_source {
+            InitSource::Given { pose, shape } => init::from_start(
+                model,
+                &frame,
+                pose,
+                fixed_shape.unwrap_or(shape),
+                &options.init,
+            ),
+            _ => init::initialize(model, &frame, &options.init)?,
+        }
     };
     // Clicks belong to their frame's initialization only: later fits use what the
     // images show.
@@ -1137,9 +1149,10 @@ fn shape_flags(model: &Model, shape: &Shape) -> Vec<Flag> {
     shape
         .coefficients
         .iter()
+        .zip(layout.shape_coefficients())
         .enumerate()
-        .filter(|(_, c)| **c <= SHAPE_MIN * 1.001 || **c >= SHAPE_MAX * 0.999)
-        .map(|(k, c)| Flag::ShapeOnBound {
+        .filter(|(_, (c, k))| **c <= k.lower * 1.001 || **c >= k.upper * 0.999)
+        .map(|(k, (c, _))| Flag::ShapeOnBound {
             coefficient: layout.names()[layout.pose_len() + k].clone(),
             value: *c,
         })

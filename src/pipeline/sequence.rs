@@ -212,7 +212,7 @@ impl Sequence for CaptureSequence<'_> {
         let capture = self.evidence.capture();
         let path = match &self.init_source {
             InitSource::File(p) => p.clone(),
-            InitSource::Automatic => return Ok(None),
+            InitSource::Automatic | InitSource::Given { .. } => return Ok(None),
             InitSource::Auto => {
                 let p = capture.root().join("init.json");
                 if !p.is_file() {
