@@ -67,6 +67,26 @@ fn malformed_files_are_reported_with_file_line_and_problem() {
         ("syntax.toml", "not a valid model file", Some(11)),
         ("unknown_field.toml", "unknown field `length`", Some(12)),
         ("no_joints.toml", "no joints", None),
+        (
+            "measure_unknown_segment.toml",
+            "measurement level `waist`: `segment` names unknown segment `abdomen`",
+            Some(10),
+        ),
+        (
+            "measure_unknown_with.toml",
+            "measurement level `hips`: `with` names unknown segment `thigh`",
+            Some(12),
+        ),
+        (
+            "measure_outside.toml",
+            "measurement level `waist`: `at` = 1.5 is a measurement level outside its segment",
+            Some(11),
+        ),
+        (
+            "measure_duplicate.toml",
+            "duplicate measurement level name `waist`",
+            Some(14),
+        ),
     ];
     for (file, fragment, line) in cases {
         let (message, _, got_line) = load_err(file);
@@ -90,6 +110,33 @@ fn error_kinds_carry_the_offending_values() {
         ModelErrorKind::Cycle { joints } => assert_eq!(joints, ["a", "b"]),
         other => panic!("{other:?}"),
     }
+}
+
+#[test]
+fn measurement_levels_are_read_with_segment_indices() {
+    let m = Model::human();
+    let levels = m.measure_levels();
+    let hips = levels
+        .iter()
+        .find(|l| l.name == "hips")
+        .expect("a hips level");
+    assert_eq!(hips.segment, m.segment_index("pelvis").unwrap());
+    assert_eq!(
+        hips.with,
+        ["pelvis", "l_thigh", "r_thigh"].map(|s| m.segment_index(s).unwrap())
+    );
+    let waist = levels
+        .iter()
+        .find(|l| l.name == "waist")
+        .expect("a waist level");
+    assert_eq!(waist.with, [waist.segment]);
+    assert!(levels.iter().all(|l| (0.0..=1.0).contains(&l.at)));
+    assert!(Model::quadruped().measure_levels().is_empty());
+    // Without `with`, a level cuts its own segment alone.
+    let text = "name = \"m\"\n[[joint]]\nname = \"root\"\noffset = [0.0, 1.0, 0.0]\nprimitives = [ { centre = [0.0, 0.0, 0.0], radii = [0.1, 0.1, 0.1] } ]\n[[measure]]\nname = \"round\"\nsegment = \"root\"\nat = 1\n";
+    let m = Model::from_toml_str(text, "m.toml").unwrap();
+    assert_eq!(m.measure_levels()[0].with, [0]);
+    assert_eq!(m.measure_levels()[0].at, 1.0);
 }
 
 #[test]

@@ -21,6 +21,12 @@
 //! [poses.stride_left]             # named poses: joint angles in degrees, the others at
 //! "l_thigh.x" = -25               # rest; automatic initialization starts from each
 //! "r_thigh.x" = 20
+//!
+//! [[measure]]                     # body measurement levels (`crate::measure`): a plane
+//! name = "waist"                  # across `segment`'s bone at fraction `at` (0 = its
+//! segment = "abdomen"             # joint, 1 = its main child joint or its end), cutting
+//! at = 0.4                        # the skin of the segments `with` lists (default: the
+//! with = ["abdomen"]              # reference segment alone); names unique
 //! ```
 //!
 //! Every problem is reported with the file, the line where it can be located, and the
@@ -110,6 +116,45 @@ pub enum ModelErrorKind {
     UnknownPresetParam { preset: String, param: String },
     #[error("pose `{pose}` names `{param}`, which is not a joint angle of the model")]
     UnknownPoseAngle { pose: String, param: String },
+    #[error("measurement level `{level}`: `{field}` names unknown segment `{segment}`")]
+    UnknownMeasureSegment {
+        level: String,
+        field: &'static str,
+        segment: String,
+    },
+    #[error(
+        "measurement level `{level}`: `at` = {at} is a measurement level outside its segment (give a fraction of the bone from 0, the segment's joint, to 1, its child joint or its end)"
+    )]
+    MeasureOutside { level: String, at: f64 },
+    #[error("duplicate measurement level name `{level}`")]
+    DuplicateMeasure { level: String },
+    #[error(
+        "measurement level `{level}`: `with` lists no segments (omit it to cut the reference segment alone)"
+    )]
+    EmptyMeasure { level: String },
+}
+
+/// A named level of the body at which `crate::measure` takes a circumference: the plane
+/// across the bone of segment `segment` at fraction `at` of it (0 = the segment's joint,
+/// 1 = its main child joint, or the far end of its skin for an end segment), cutting the
+/// skin of the segments `with`.
+#[derive(Debug, Clone, PartialEq, serde::Serialize)]
+pub struct MeasureLevel {
+    pub name: String,
+    /// The reference segment (index of [`Model::segments`]) whose bone the plane crosses.
+    pub segment: usize,
+    /// Fraction of the bone, in [0, 1].
+    pub at: f64,
+    /// The segments whose skin the plane cuts (indices, file order, at least one).
+    pub with: Vec<usize>,
+}
+
+impl Model {
+    /// The measurement levels of the model file (`[[measure]]`), in file order; empty
+    /// when the file has none.
+    pub fn measure_levels(&self) -> &[MeasureLevel] {
+        &self.measure_levels
+    }
 }
 
 #[derive(Deserialize)]
@@ -124,6 +169,17 @@ struct FileModel {
     presets: BTreeMap<String, Vec<Spanned<String>>>,
     #[serde(default)]
     poses: BTreeMap<String, BTreeMap<Spanned<String>, Spanned<f64>>>,
+    #[serde(default, rename = "measure")]
+    measures: Vec<FileMeasure>,
+}
+
+#[derive(Deserialize)]
+#[serde(deny_unknown_fields)]
+struct FileMeasure {
+    name: Spanned<String>,
+    segment: Spanned<String>,
+    at: Spanned<f64>,
+    with: Option<Spanned<Vec<Spanned<String>>>>,
 }
 
 #[derive(Deserialize)]
@@ -575,6 +631,8 @@ fn build(ctx: &Ctx, file: FileModel) -> Result<Model, ModelError> {
         poses.insert(pose.clone(), set);
     }
 
+    let measure_levels = measure_levels(ctx, &file.measures, &segments)?;
+
     Ok(Model {
         name: file.name,
         description: file.description,
@@ -587,5 +645,66 @@ fn build(ctx: &Ctx, file: FileModel) -> Result<Model, ModelError> {
         layout,
         up: Axis::Y,
         source_sha256: String::new(),
+        measure_levels,
     })
+}
+
+/// The `[[measure]]` tables as levels with segment indices: every segment known, `at`
+/// in [0, 1], names unique.
+fn measure_levels(
+    ctx: &Ctx,
+    measures: &[FileMeasure],
+    segments: &[Segment],
+) -> Result<Vec<MeasureLevel>, ModelError> {
+    let mut levels: Vec<MeasureLevel> = Vec::with_capacity(measures.len());
+    for m in measures {
+        let level = m.name.get_ref().clone();
+        if levels.iter().any(|l| l.name == level) {
+            return ctx.err(
+                Some(m.name.span()),
+                ModelErrorKind::DuplicateMeasure { level },
+            );
+        }
+        let index = |name: &Spanned<String>, field: &'static str| match segments
+            .iter()
+            .position(|s| s.name == *name.get_ref())
+        {
+            Some(s) => Ok(s),
+            None => ctx.err(
+                Some(name.span()),
+                ModelErrorKind::UnknownMeasureSegment {
+                    level: level.clone(),
+                    field,
+                    segment: name.get_ref().clone(),
+                },
+            ),
+        };
+        let segment = index(&m.segment, "segment")?;
+        let at = *m.at.get_ref();
+        if !(0.0..=1.0).contains(&at) {
+            return ctx.err(
+                Some(m.at.span()),
+                ModelErrorKind::MeasureOutside { level, at },
+            );
+        }
+        let with = match &m.with {
+            None => vec![segment],
+            Some(list) => {
+                if list.get_ref().is_empty() {
+                    return ctx.err(Some(list.span()), ModelErrorKind::EmptyMeasure { level });
+                }
+                list.get_ref()
+                    .iter()
+                    .map(|name| index(name, "with"))
+                    .collect::<Result<Vec<_>, _>>()?
+            }
+        };
+        levels.push(MeasureLevel {
+            name: level,
+            segment,
+            at,
+            with,
+        });
+    }
+    Ok(levels)
 }

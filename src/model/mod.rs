@@ -13,7 +13,7 @@ use std::ops::Range;
 
 use nalgebra::Vector3;
 
-pub use file::{ModelError, ModelErrorKind};
+pub use file::{MeasureLevel, ModelError, ModelErrorKind};
 
 use crate::pose::{ParamLayout, Pose, Shape};
 use crate::primitive::Metaball;
@@ -51,6 +51,8 @@ pub struct Model {
     up: Axis,
     /// SHA-256 (hex) of the model file's text.
     source_sha256: String,
+    /// Body measurement levels (`[[measure]]`), see [`Model::measure_levels`].
+    measure_levels: Vec<MeasureLevel>,
 }
 
 /// The human model shipped with softcap (`models/human.toml`).
