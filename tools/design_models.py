@@ -183,6 +183,7 @@ class Body:
         self.world = {}  # name -> (position, orientation)
         self.presets = {}
         self.poses = {}  # name -> {angle name: degrees}
+        self.measures = []  # (name, segment, at, segments the plane cuts)
 
     def joint(self, name, parent, position, orientation, dofs, limits, shape, prims):
         """position / orientation: the joint frame in the world at rest."""
@@ -252,6 +253,13 @@ class Body:
             out.append(f'[poses.{name}]')
             for param, value in angles.items():
                 out.append(f'"{param}" = {value:g}')
+        for name, segment, at, cut in self.measures:
+            out.append('')
+            out.append('[[measure]]')
+            out.append(f'name = "{name}"')
+            out.append(f'segment = "{segment}"')
+            out.append(f'at = {at:g}')
+            out.append('with = [%s]' % ', '.join(f'"{s}"' for s in cut))
         with open(path, 'w') as f:
             f.write('\n'.join(out) + '\n')
         print(f'{path}: {len(self.joints)} joints, {n_prims} metaballs')
@@ -345,6 +353,18 @@ def human():
     b.poses["stride_right"] = {{"l": "r", "r": "l"}[k[0]] + k[1:]: v for k, v in stride.items()}
     b.poses["arms_out"] = {"l_upper_arm.z": 70, "r_upper_arm.z": -70, "l_forearm.x": -30,
                            "r_forearm.x": -30}
+    # Body measurement levels (softcap model measure): a plane across the segment's bone
+    # at a fraction of it, cutting the skin of the listed segments; limbs on the left.
+    b.measures = [
+        ("neck", "neck", 0.5, ["neck"]),
+        ("chest", "chest", 0.55, ["chest"]),
+        ("waist", "abdomen", 0.4, ["abdomen"]),
+        ("hips", "pelvis", 0.0, ["pelvis", "l_thigh", "r_thigh"]),
+        ("mid-thigh", "l_thigh", 0.5, ["l_thigh"]),
+        ("calf", "l_shin", 0.3, ["l_shin"]),
+        ("upper arm", "l_upper_arm", 0.5, ["l_upper_arm"]),
+        ("forearm", "l_forearm", 0.25, ["l_forearm"]),
+    ]
     return b
 
 
