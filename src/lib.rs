@@ -41,6 +41,7 @@ pub mod contour;
 pub mod field;
 pub mod fit;
 pub mod io;
+pub mod measure;
 pub mod mesh;
 pub mod model;
 pub mod observation;
