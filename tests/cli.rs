@@ -62,6 +62,97 @@ fn model_mesh_and_picture() {
 }
 
 #[test]
+fn model_measure_prints_writes_and_refuses_bad_input() {
+    let json = tmp("measures.json");
+    let pose = tmp("longer_thighs.json");
+    let model = softcap::model::Model::human();
+    let mut shape = model.neutral_shape();
+    let thigh = model.layout().index_of("thigh.length").unwrap() - model.layout().pose_len();
+    shape.coefficients[thigh] = 1.1;
+    softcap::io::pose::write_pose(&pose, &model, &model.rest_pose(), &shape).unwrap();
+    let out = softcap(&[
+        "model",
+        "measure",
+        "human",
+        "--shape",
+        pose.to_str().unwrap(),
+        "--mass",
+        "70",
+        "--json",
+        json.to_str().unwrap(),
+    ]);
+    let stdout = String::from_utf8_lossy(&out.stdout);
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    for words in [
+        "segment lengths (cm)",
+        "waist",
+        "hips",
+        "volume l",
+        "to the total mass",
+    ] {
+        assert!(stdout.contains(words), "`{words}` in:\n{stdout}");
+    }
+    let measured: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(&json).unwrap()).unwrap();
+    assert!((measured["body"]["mass_kg"].as_f64().unwrap() - 70.0).abs() < 1e-6);
+    let segments = measured["segments"].as_array().unwrap();
+    let l_thigh = segments.iter().find(|s| s["name"] == "l_thigh").unwrap();
+    let rest = model.skeleton().joints()[model.segment_index("l_shin").unwrap()]
+        .offset
+        .norm();
+    assert!(
+        (l_thigh["length_cm"].as_f64().unwrap() - 110.0 * rest).abs() < 1e-6,
+        "{l_thigh}"
+    );
+
+    let refused = |args: &[&str], message: &str| {
+        let out = softcap(args);
+        let stderr = String::from_utf8_lossy(&out.stderr);
+        assert!(!out.status.success(), "{args:?} succeeded");
+        assert!(!stderr.contains("panicked"), "{stderr}");
+        assert!(
+            stderr.contains(message),
+            "{args:?}: `{message}` in {stderr}"
+        );
+    };
+    refused(
+        &["model", "measure", "human", "--mass", "-3"],
+        "--mass -3: total body mass -3 kg: give a positive, finite number of kilograms",
+    );
+    refused(
+        &["model", "measure", "human", "--mass", "0"],
+        "give a positive, finite number of kilograms",
+    );
+    let quadruped = tmp("quadruped_pose.json");
+    let q = softcap::model::Model::quadruped();
+    softcap::io::pose::write_pose(&quadruped, &q, &q.rest_pose(), &q.neutral_shape()).unwrap();
+    refused(
+        &[
+            "model",
+            "measure",
+            "human",
+            "--shape",
+            quadruped.to_str().unwrap(),
+        ],
+        "a pose file of model `quadruped`, not of `human`; measure it with its own model",
+    );
+    refused(
+        &[
+            "model",
+            "measure",
+            "human",
+            "--shape",
+            "no_such_result.json",
+        ],
+        "--shape no_such_result.json: cannot read it",
+    );
+}
+
+#[test]
 fn bad_inputs_fail_cleanly() {
     let bad_model = concat!(
         env!("CARGO_MANIFEST_DIR"),

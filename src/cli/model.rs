@@ -1,11 +1,12 @@
-//! `softcap model …`: check, mesh and picture a body model file.
+//! `softcap model …`: check, mesh, picture and measure a body model file.
 
-use std::path::PathBuf;
+use std::path::{Path, PathBuf};
 
 use anyhow::Context;
 use clap::Subcommand;
 use softcap::field::PosedModel;
-use softcap::io::{ply, pose as pose_io};
+use softcap::io::{ply, pose as pose_io, result as result_io};
+use softcap::measure::{self, MeasureOptions, Measurements};
 use softcap::mesh::{self, MeshOptions};
 use softcap::model::Model;
 use softcap::pose::{Pose, Shape};
@@ -51,6 +52,26 @@ pub enum ModelCommand {
         /// Picture height in pixels.
         #[arg(long, default_value_t = 800)]
         height: u32,
+    },
+    /// Measure the body from its skin in the rest pose: segment lengths, circumferences
+    /// at the model file's levels (tape measure: around the section's convex hull),
+    /// volumes, masses, centres of mass and inertia tensors.
+    Measure {
+        model: PathBuf,
+        /// The shape to measure: the shape coefficients of a result.json or of a pose
+        /// file; default the model's own shape.
+        #[arg(long)]
+        shape: Option<PathBuf>,
+        /// Total body mass in kg: the segments' default densities are scaled so that
+        /// their masses add up to it.
+        #[arg(long, value_name = "KG", allow_negative_numbers = true)]
+        mass: Option<f64>,
+        /// Also write the measurements as JSON to this file.
+        #[arg(long, value_name = "OUT.json")]
+        json: Option<PathBuf>,
+        /// Edge of the voxels the volumes are integrated on, metres.
+        #[arg(long, default_value_t = 0.006)]
+        voxel: f64,
     },
 }
 
@@ -122,7 +143,155 @@ pub fn run(cmd: ModelCommand) -> anyhow::Result<()> {
             let (p, s) = pose_or_rest(&m, pose.as_deref())?;
             write_picture(&m, &p, &s, &output, height)
         }
+        ModelCommand::Measure {
+            model,
+            shape,
+            mass,
+            json,
+            voxel,
+        } => {
+            if let Some(kg) = mass {
+                measure::check_mass(kg).map_err(|e| anyhow::anyhow!("--mass {kg}: {e}"))?;
+            }
+            anyhow::ensure!(
+                voxel.is_finite() && voxel >= measure::MIN_STEP,
+                "--voxel {voxel}: must be a positive length of at least {} m",
+                measure::MIN_STEP
+            );
+            if let Some(out) = &json {
+                anyhow::ensure!(
+                    !out.is_dir(),
+                    "--json {}: is a folder; give a file name for the measurements",
+                    out.display()
+                );
+                for input in std::iter::once(&model).chain(shape.as_ref()) {
+                    anyhow::ensure!(
+                        !super::same_file(out, input),
+                        "--json {}: is the input {}; writing there would destroy it, give another file",
+                        out.display(),
+                        input.display()
+                    );
+                }
+            }
+            let m = super::load_model(&model)?;
+            let s = match &shape {
+                Some(path) => shape_from_file(&m, path)?,
+                None => m.neutral_shape(),
+            };
+            let options = MeasureOptions {
+                voxel,
+                total_mass_kg: mass,
+                ..MeasureOptions::default()
+            };
+            let measured = measure::measure(&m, &s, &options)?;
+            let source = match &shape {
+                Some(path) => format!("the shape of {}", path.display()),
+                None => "its own shape".to_string(),
+            };
+            print!("{}", measurements_table(&measured, &source));
+            if let Some(out) = &json {
+                let text = serde_json::to_string_pretty(&measured)?;
+                softcap::io::write_atomic(out, |w| w.write_all(text.as_bytes()))?;
+                println!("{}: measurements written", out.display());
+            }
+            Ok(())
+        }
     }
+}
+
+/// The shape coefficients of a result.json or a pose file, for `model`.
+fn shape_from_file(model: &Model, path: &Path) -> anyhow::Result<Shape> {
+    let text = std::fs::read_to_string(path)
+        .with_context(|| format!("--shape {}: cannot read it", path.display()))?;
+    let json: serde_json::Value = serde_json::from_str(&text).map_err(|e| {
+        anyhow::anyhow!(
+            "--shape {}: not JSON ({e}); give a softcap result.json or a pose file",
+            path.display()
+        )
+    })?;
+    let is_result = json.get("format").and_then(|f| f.as_str()) == Some(result_io::FORMAT);
+    let kind = if is_result { "result" } else { "pose file" };
+    if let Some(of) = json.get("model").and_then(|m| m.as_str()) {
+        anyhow::ensure!(
+            of == model.name,
+            "--shape {}: a {kind} of model `{of}`, not of `{}`; measure it with its own model (softcap model measure {of} --shape {})",
+            path.display(),
+            model.name,
+            path.display()
+        );
+    }
+    if is_result {
+        let file = result_io::parse_result(&text, path)?;
+        pose_io::shape_from_names(model, &file.shape)
+            .map_err(|e| anyhow::anyhow!("--shape {}: {e}", path.display()))
+    } else {
+        let up = pose_io::read_pose_up(path)?;
+        let (_, shape) = pose_io::read_pose(path, &model.with_up(up))?;
+        Ok(shape)
+    }
+}
+
+/// The measurements as a table for people.
+pub fn measurements_table(m: &Measurements, source: &str) -> String {
+    let mut s = format!(
+        "model `{}` standing in its rest pose, with {source}\n\nsegment lengths (cm)\n",
+        m.model
+    );
+    for seg in &m.segments {
+        let how = match &seg.length_to {
+            Some(child) => format!("joint to joint ({child})"),
+            None => "joint to the end of the skin".to_string(),
+        };
+        s += &format!("  {:<16} {:>6.1}  {how}\n", seg.name, seg.length_cm);
+    }
+    if m.circumferences.is_empty() {
+        s += "\ncircumferences: the model file has no [[measure]] levels\n";
+    } else {
+        s += "\ncircumferences (cm; tape = convex hull of the section, outline = the section itself)\n";
+        s += &format!(
+            "  {:<12} {:<24} {:>7} {:>8}\n",
+            "level", "plane", "tape", "outline"
+        );
+        for c in &m.circumferences {
+            let plane = format!("{} at {:.2}", c.segment, c.at);
+            s += &format!(
+                "  {:<12} {:<24} {:>7.1} {:>8.1}\n",
+                c.name, plane, c.circumference_cm, c.contour_cm
+            );
+        }
+    }
+    s += &format!(
+        "\nvolumes and masses (voxels of {:.1} mm{})\n",
+        m.voxel_m * 1e3,
+        if m.body.density_scale != 1.0 {
+            format!(
+                "; densities scaled by {:.3} to the total mass",
+                m.body.density_scale
+            )
+        } else {
+            String::new()
+        }
+    );
+    s += &format!(
+        "  {:<16} {:>9} {:>13} {:>8}   {}\n",
+        "segment",
+        "volume l",
+        "density kg/l",
+        "mass kg",
+        "centre of mass in the segment frame (cm)"
+    );
+    for seg in &m.segments {
+        let [x, y, z] = seg.com_m.map(|v| v * 100.0);
+        s += &format!(
+            "  {:<16} {:>9.3} {:>13.3} {:>8.3}   ({x:6.1}, {y:6.1}, {z:6.1})\n",
+            seg.name, seg.volume_l, seg.density_kg_l, seg.mass_kg
+        );
+    }
+    s += &format!(
+        "  {:<16} {:>9.3} {:>13} {:>8.3}\n",
+        "body", m.body.volume_l, "", m.body.mass_kg
+    );
+    s
 }
 
 /// The world's up axis: `--up` when given, else the pose file's own `up`, else y.
@@ -226,6 +395,21 @@ pub fn summary(m: &Model) -> String {
         s += &format!(
             "  preset `{name}`: {} free parameters\n",
             m.preset(name).map_or(0, |p| p.len())
+        );
+    }
+    for level in m.measure_levels() {
+        let name = |s: usize| m.segments()[s].name.as_str();
+        s += &format!(
+            "  measure `{}`: across {} at {:.2}, cutting {}\n",
+            level.name,
+            name(level.segment),
+            level.at,
+            level
+                .with
+                .iter()
+                .map(|&s| name(s))
+                .collect::<Vec<_>>()
+                .join(", ")
         );
     }
     s
