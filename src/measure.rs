@@ -50,7 +50,6 @@ use crate::model::{MeasureLevel, Model};
 use crate::pose::{Pose, Shape};
 use crate::primitive::LEVEL;
 use section::{Outline, SectionGrid, SectionPlane};
-pub use volume::Moments;
 
 /// Options of [`measure`].
 #[derive(Debug, Clone, PartialEq)]
@@ -233,6 +232,11 @@ pub struct Circumference {
     pub contour_cm: f64,
     /// The area the outline encloses, cm².
     pub area_cm2: f64,
+    /// The outline's extent along the segment's local x (side to side for the human),
+    /// cm.
+    pub breadth_cm: f64,
+    /// The outline's extent along the segment's local z (front to back), cm.
+    pub depth_cm: f64,
 }
 
 /// Whole-body figures.
@@ -499,6 +503,9 @@ fn world(posed: &PosedModel, s: usize, y: &Vector3<f64>) -> Point3<f64> {
 fn segment_skin(posed: &PosedModel, s: usize) -> Option<SegmentSkin> {
     let (lo, hi) = posed.segment_bound(s)?;
     let extent = hi - lo;
+    if !extent.iter().all(|e| e.is_finite()) {
+        return None;
+    }
     let mut step = (extent.min() / COARSE_DIVISIONS).clamp(COARSE_MIN_STEP, COARSE_MAX_STEP);
     let counts = |step: f64| extent.map(|e| (e / step).ceil() as usize + 1);
     while counts(step).iter().map(|&c| c as f64).product::<f64>() > COARSE_MAX_SAMPLES {
@@ -709,7 +716,7 @@ fn skin_outlines(
     }
     let na = ((hi.x - lo.x) / step).ceil() as usize + 1;
     let nb = ((hi.y - lo.y) / step).ceil() as usize + 1;
-    let samples = na as u64 * nb as u64;
+    let samples = (na as u64).saturating_mul(nb as u64);
     if samples > MAX_SECTION_SAMPLES {
         return Err(MeasureError::SectionTooLarge {
             level: level.to_string(),
@@ -764,6 +771,8 @@ fn circumference(
         circumference_cm: section::tape_length(outline) * 100.0,
         contour_cm: section::perimeter(outline) * 100.0,
         area_cm2: section::area(outline) * 1e4,
+        breadth_cm: section::extent(outline, 0) * 100.0,
+        depth_cm: section::extent(outline, 1) * 100.0,
     })
 }
 

@@ -289,6 +289,15 @@ pub fn perimeter(outline: &[Point2<f64>]) -> f64 {
         .sum()
 }
 
+/// The extent of an outline along plane axis `axis` (0: `u`, 1: `v`), metres.
+pub fn extent(outline: &[Point2<f64>], axis: usize) -> f64 {
+    let values = outline.iter().map(|p| p[axis]);
+    let (lo, hi) = values.fold((f64::INFINITY, f64::NEG_INFINITY), |(lo, hi), v| {
+        (lo.min(v), hi.max(v))
+    });
+    (hi - lo).max(0.0)
+}
+
 /// The convex hull of points (Andrew's monotone chain), counter-clockwise, without
 /// collinear points.
 pub fn convex_hull(points: &[Point2<f64>]) -> Vec<Point2<f64>> {
@@ -380,6 +389,8 @@ mod tests {
         );
         assert!((tape_length(o) / exact - 1.0).abs() < 2e-4);
         assert!((area(o) / (std::f64::consts::PI * r * r) - 1.0).abs() < 2e-4);
+        assert!((extent(o, 0) / (2.0 * r) - 1.0).abs() < 1e-4);
+        assert!((extent(o, 1) / (2.0 * r) - 1.0).abs() < 1e-4);
         assert!(contains(o, &Point2::new(0.013, -0.02)));
         assert!(!contains(o, &Point2::new(0.2, 0.0)));
     }

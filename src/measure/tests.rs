@@ -82,6 +82,8 @@ fn an_ellipsoid_measures_as_an_ellipsoid() {
             relative(circ.contour_cm, 100.0 * ellipse_perimeter(a, c)),
         ),
         ("area", relative(circ.area_cm2, 1e4 * PI * a * c)),
+        ("breadth", relative(circ.breadth_cm, 200.0 * a)),
+        ("depth", relative(circ.depth_cm, 200.0 * c)),
         ("Ixx", relative(seg.inertia_kg_m2[0][0], inertia[0])),
         ("Iyy", relative(seg.inertia_kg_m2[1][1], inertia[1])),
         ("Izz", relative(seg.inertia_kg_m2[2][2], inertia[2])),

@@ -11,9 +11,11 @@
 //! at distance `d` leaves inside. This smooths the inside indicator over one sub-cell
 //! across the skin, which removes most of the lattice-counting error of a hard
 //! inside/outside test; on a convex surface of radius `R` it adds a volume of relative
-//! size about `(e/2R)²` (below 0.05 % for `e` = 2 mm and `R` ≥ 5 cm). Each cell is a
-//! uniform cube, so its own second moment `e²/12` per axis is added to the point mass
-//! at its centre.
+//! size about `(e/2R)²` (below 0.05 % for `e` = 2 mm and `R` ≥ 5 cm). A whole cell is a
+//! uniform cube: its own second moment `e²/12` per axis is added to the point mass at
+//! its centre. A partly filled one is taken as the slab of its inner side that such a
+//! plane leaves, with that slab's centroid and second moment, so the first and second
+//! moments get the same first-order correction as the volume.
 //!
 //! Voxels are summed per slab of the grid, slabs in parallel, and the slabs' sums added
 //! in slab order, so the result does not depend on the number of threads.
@@ -57,6 +59,22 @@ impl Moments {
         self.volume += weight;
         self.first += r * weight;
         self.second += (r * r.transpose() + Matrix3::identity() * (edge * edge / 12.0)) * weight;
+    }
+
+    /// Adds the filled part of a cube of edge `edge` (m) centred at offset `r` that a
+    /// plane with unit normal `inward` (pointing into the solid) leaves inside, a
+    /// fraction `fill` of it: a slab of thickness `fill · edge` against the cube's inner
+    /// side, with its centroid `(1 − fill) edge / 2` inward of the centre and its own
+    /// second moment `(fill · edge)²/12` across the slab, `edge²/12` along it.
+    fn add_slab(&mut self, fill: f64, r: &Vector3<f64>, edge: f64, inward: &Vector3<f64>) {
+        let weight = fill * edge * edge * edge;
+        let centre = r + inward * ((1.0 - fill) * edge / 2.0);
+        let across = inward * inward.transpose();
+        let own = (Matrix3::identity() - across) * (edge * edge / 12.0)
+            + across * ((fill * edge).powi(2) / 12.0);
+        self.volume += weight;
+        self.first += centre * weight;
+        self.second += (centre * centre.transpose() + own) * weight;
     }
 
     fn add(&mut self, other: &Moments) {
@@ -105,7 +123,9 @@ impl VoxelGrid {
 
     /// The number of voxel corners, the samples of the first pass.
     pub fn corners(&self) -> u64 {
-        self.count.iter().map(|&n| n as u64 + 1).product()
+        self.count
+            .iter()
+            .fold(1u64, |p, &n| p.saturating_mul((n as u64).saturating_add(1)))
     }
 
     fn corner(&self, i: usize, j: usize, k: usize) -> Point3<f64> {
@@ -179,16 +199,15 @@ pub fn integrate(
                         let Some(s) = sample.segment else {
                             continue;
                         };
+                        let r = x.coords - references[s];
                         let g = gradient.norm();
-                        let occupancy = if g > FLAT_GRADIENT {
-                            (0.5 + (sample.value - LEVEL) / g / e).clamp(0.0, 1.0)
+                        if g > FLAT_GRADIENT {
+                            let fill = (0.5 + (sample.value - LEVEL) / g / e).clamp(0.0, 1.0);
+                            if fill > 0.0 {
+                                sums[s].add_slab(fill, &r, e, &(gradient / g));
+                            }
                         } else if sample.value >= LEVEL {
-                            1.0
-                        } else {
-                            0.0
-                        };
-                        if occupancy > 0.0 {
-                            sums[s].add_cube(occupancy * e * e * e, &(x.coords - references[s]), e);
+                            sums[s].add_cube(e * e * e, &r, e);
                         }
                     }
                 }
