@@ -247,16 +247,16 @@ pub fn measurements_table(m: &Measurements, source: &str) -> String {
     if m.circumferences.is_empty() {
         s += "\ncircumferences: the model file has no [[measure]] levels\n";
     } else {
-        s += "\ncircumferences (cm; tape = convex hull of the section, outline = the section itself)\n";
+        s += "\ncircumferences (cm; tape = around the section's convex hull, outline = along the section itself;\nbreadth and depth: the section's extent along the segment's x and z)\n";
         s += &format!(
-            "  {:<12} {:<24} {:>7} {:>8}\n",
-            "level", "plane", "tape", "outline"
+            "  {:<12} {:<24} {:>7} {:>8} {:>8} {:>6}\n",
+            "level", "plane", "tape", "outline", "breadth", "depth"
         );
         for c in &m.circumferences {
             let plane = format!("{} at {:.2}", c.segment, c.at);
             s += &format!(
-                "  {:<12} {:<24} {:>7.1} {:>8.1}\n",
-                c.name, plane, c.circumference_cm, c.contour_cm
+                "  {:<12} {:<24} {:>7.1} {:>8.1} {:>8.1} {:>6.1}\n",
+                c.name, plane, c.circumference_cm, c.contour_cm, c.breadth_cm, c.depth_cm
             );
         }
     }
