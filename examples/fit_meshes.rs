@@ -6,8 +6,11 @@
 //! model's shape space allows on perfect data, against which capture figures are read.
 //!
 //! ```sh
-//! cargo run --release --example fit_meshes -- ../shared/data/rendered/cesiumman_walk_trinocular [--frames N] [--model quadruped]
+//! cargo run --release --example fit_meshes -- ../shared/data/rendered/cesiumman_walk_trinocular [--frames N] [--model quadruped] [--result OUT/result.json]
 //! ```
+//!
+//! `--result` also writes the fit as a `result.json` (for `softcap evaluate`, `softcap
+//! model measure --shape`, or `examples/measure_meshes.rs`).
 
 use std::path::PathBuf;
 
@@ -102,5 +105,19 @@ fn main() -> anyhow::Result<()> {
         softcap::io::pose::describe_shape(&model, &result.shape)
     );
     println!("frames flagged: {}", result.flagged().count());
+    if let Some(path) = flag("--result") {
+        let info = softcap::io::result::RunInfo {
+            fps: softcap::capture::DEFAULT_FPS,
+            fps_from: "default".into(),
+            run: serde_json::json!({
+                "command": std::env::args().collect::<Vec<_>>(),
+                "observations": "the capture's true meshes, 4,000 points each",
+            }),
+        };
+        let file = softcap::io::result::ResultFile::new(&model, &result, &info);
+        let path = PathBuf::from(path);
+        softcap::io::result::write_result(&path, &file)?;
+        println!("{}: the fit as a result file", path.display());
+    }
     Ok(())
 }
