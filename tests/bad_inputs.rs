@@ -1069,7 +1069,49 @@ fn rows() -> Vec<Row> {
             },
             exit: 1,
         },
+        // body measurements
+        Row {
+            input: "a measurement level on a segment the model does not have",
+            args: &["model", "measure", "m.toml"],
+            setup: |d| model_with_level(d, "segment = \"abdomen\"\nat = 0.4\n"),
+            exit: 1,
+        },
+        Row {
+            input: "a measurement level at 1.5 of its segment's bone",
+            args: &["model", "measure", "m.toml"],
+            setup: |d| model_with_level(d, "segment = \"root\"\nat = 1.5\n"),
+            exit: 1,
+        },
+        Row {
+            input: "--mass -3 (a negative body mass)",
+            args: &["model", "measure", "human", "--mass", "-3"],
+            setup: |_| {},
+            exit: 1,
+        },
+        Row {
+            input: "--shape naming a pose file of another model",
+            args: &["model", "measure", "human", "--shape", "quad.json"],
+            setup: |d| {
+                write(
+                    d,
+                    "quad.json",
+                    r#"{"model": "quadruped", "translation_m": [0, 1, 0]}"#,
+                )
+            },
+            exit: 1,
+        },
     ]
+}
+
+/// A one-metaball model with a `[[measure]]` level `waist` whose other keys are `keys`.
+fn model_with_level(dir: &Path, keys: &str) {
+    write(
+        dir,
+        "m.toml",
+        &format!(
+            "{MODEL_HEAD}primitives = [ {{ centre = [0.0, 0.1, 0.0], radii = [0.1, 0.1, 0.1] }} ]\n\n[[measure]]\nname = \"waist\"\n{keys}"
+        ),
+    );
 }
 
 /// A message as one table cell.
