@@ -6,16 +6,17 @@
 //! model's shape space allows on perfect data, against which capture figures are read.
 //!
 //! ```sh
-//! cargo run --release --example fit_meshes -- ../shared/data/rendered/cesiumman_walk_trinocular [--frames N] [--model quadruped|FILE] [--shape-prior S]
+//! cargo run --release --example fit_meshes -- ../shared/data/rendered/cesiumman_walk_trinocular [--frames N] [--model quadruped|FILE] [--shape-prior S] [--result OUT/result.json]
 //! ```
 //!
 //! `--model` takes `human` (default), `quadruped` or a model file; `--shape-prior` sets
 //! the global fit's shape stiffness (`softcap capture --shape-prior`);
 //! `--global-iterations K` multiplies its iteration caps by K (is the ceiling the
-//! shape space's or the solve's?); `--by-segment`
-//! also prints the true surface's distance to the skin per fitted segment (each point of
-//! the true surface counted for the segment whose field is largest there), which shows where the
-//! shape space falls short.
+//! shape space's or the solve's?); `--by-segment` also prints the true surface's
+//! distance to the skin per fitted segment (each point of the true surface counted for
+//! the segment whose field is largest there), which shows where the shape space falls
+//! short; `--result` also writes the fit as a `result.json` (for `softcap evaluate`,
+//! `softcap model measure --shape`, or `examples/measure_meshes.rs`).
 
 use std::path::PathBuf;
 
@@ -121,6 +122,20 @@ fn main() -> anyhow::Result<()> {
         softcap::io::pose::describe_shape(&model, &result.shape)
     );
     println!("frames flagged: {}", result.flagged().count());
+    if let Some(path) = flag("--result") {
+        let info = softcap::io::result::RunInfo {
+            fps: softcap::capture::DEFAULT_FPS,
+            fps_from: "default".into(),
+            run: serde_json::json!({
+                "command": std::env::args().collect::<Vec<_>>(),
+                "observations": "the capture's true meshes, 4,000 points each",
+            }),
+        };
+        let file = softcap::io::result::ResultFile::new(&model, &result, &info);
+        let path = PathBuf::from(path);
+        softcap::io::result::write_result(&path, &file)?;
+        println!("{}: the fit as a result file", path.display());
+    }
     if args.iter().any(|a| a == "--by-segment") {
         by_segment(&root, &model, &result)?;
     }
