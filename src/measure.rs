@@ -43,7 +43,7 @@ mod volume;
 
 use nalgebra::{Matrix3, Point2, Point3, Vector3};
 use rayon::prelude::*;
-use serde::Serialize;
+use serde::{Deserialize, Serialize};
 
 use crate::field::PosedModel;
 use crate::model::{MeasureLevel, Model};
@@ -182,7 +182,7 @@ pub enum MeasureError {
 }
 
 /// Everything [`measure`] reads from a body.
-#[derive(Debug, Clone, Serialize)]
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct Measurements {
     pub model: String,
     /// The options the figures were measured with.
@@ -197,7 +197,7 @@ pub struct Measurements {
 }
 
 /// One segment's length, volume and mass properties.
-#[derive(Debug, Clone, Serialize)]
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct SegmentMeasurements {
     pub name: String,
     /// Length of the segment, cm: to the joint of `length_to`, or (for an end segment,
@@ -218,7 +218,7 @@ pub struct SegmentMeasurements {
 }
 
 /// The circumference at one level.
-#[derive(Debug, Clone, Serialize)]
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct Circumference {
     pub name: String,
     /// The reference segment and the fraction of its bone the plane crosses at.
@@ -240,7 +240,7 @@ pub struct Circumference {
 }
 
 /// Whole-body figures.
-#[derive(Debug, Clone, Serialize)]
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct BodyMeasurements {
     pub volume_l: f64,
     pub mass_kg: f64,

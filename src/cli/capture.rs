@@ -120,6 +120,10 @@ pub struct CaptureArgs {
     /// Also write the skin of every frame, world frame: meshes/<frame>.ply.
     #[arg(long)]
     meshes: bool,
+    /// The subject's body mass, kg: the measured segments' default densities are scaled
+    /// so that their masses add up to it (result.json `measurements`, the report).
+    #[arg(long)]
+    mass: Option<f64>,
     /// Frames per second of the capture (default: the capture's capture.json, else 30).
     #[arg(long)]
     fps: Option<f64>,
@@ -170,6 +174,9 @@ fn options(args: &CaptureArgs, capture: &Capture, model: &Model) -> anyhow::Resu
         ..CaptureOptions::default()
     };
     anyhow::ensure!(args.frames != Some(0), "--frames 0: use at least 1 frame");
+    if let Some(kg) = args.mass {
+        softcap::measure::check_mass(kg).map_err(|e| anyhow::anyhow!("--mass {kg}: {e}"))?;
+    }
     if let Some(n) = args.frames {
         let has = capture.frames().len();
         anyhow::ensure!(
@@ -680,6 +687,10 @@ pub fn run(args: CaptureArgs) -> anyhow::Result<()> {
     let result = result?;
     let outputs = OutputOptions {
         meshes: args.meshes,
+        measure: Some(softcap::measure::MeasureOptions {
+            total_mass_kg: args.mass,
+            ..Default::default()
+        }),
         overlays: args.overlays,
         overlay_style: match args.overlay_style {
             Style::Outline => OverlayStyle::Outline,

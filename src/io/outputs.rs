@@ -2,7 +2,7 @@
 //! capture` writes, callable from the library so a library user gets the same files:
 //!
 //! ```text
-//! OUT/result.json          the result: shape, per-frame state, joints, statistics, run
+//! OUT/result.json          the result: shape, body measurements, per-frame state, joints, statistics, run
 //! OUT/poses/<frame>.json   one pose file per frame (softcap's pose format)
 //! OUT/motion.bvh           the fitted skeleton and motion, centimetres, y up (Blender, …)
 //! OUT/body.glb             the fitted skin, skinned, with the motion (glTF 2.0, y up)
@@ -24,6 +24,7 @@ use super::result::{ResultFile, RunInfo, write_result};
 use super::{IoError, bvh, c3d, gltf, joints, ply, pose as pose_io, write_png};
 use crate::capture::{Capture, CaptureError};
 use crate::field::PosedModel;
+use crate::measure::MeasureOptions;
 use crate::mesh::{MeshOptions, extract};
 use crate::model::Model;
 use crate::pipeline::Reconstruction;
@@ -36,6 +37,9 @@ pub enum OutputError {
     /// An image needed for an overlay could not be read.
     #[error(transparent)]
     Capture(#[from] CaptureError),
+    /// The body could not be measured.
+    #[error(transparent)]
+    Measure(#[from] crate::measure::MeasureError),
 }
 
 /// Which optional outputs to write.
@@ -51,6 +55,9 @@ pub struct OutputOptions {
     pub overlay_style: OverlayStyle,
     /// Frames (evenly spread) with shaded thumbnails in the report (needs the images).
     pub thumbnail_frames: usize,
+    /// The body measurements in result.json and the report ([`crate::measure`]); `None`
+    /// leaves them out.
+    pub measure: Option<MeasureOptions>,
 }
 
 /// How an overlay draws the fitted model over an image.
@@ -71,6 +78,7 @@ impl Default for OutputOptions {
             overlays: false,
             overlay_style: OverlayStyle::Outline,
             thumbnail_frames: 6,
+            measure: Some(MeasureOptions::default()),
         }
     }
 }
@@ -190,7 +198,15 @@ pub fn write_outputs(
             progress("thumbnails", done + 1, picked.len());
         }
     }
-    let file = ResultFile::new(model, reconstruction, info);
+    let mut file = ResultFile::new(model, reconstruction, info);
+    if let Some(measure) = &options.measure {
+        file.measurements = Some(crate::measure::measure(
+            model,
+            &reconstruction.shape,
+            measure,
+        )?);
+        progress("measurements", 1, 1);
+    }
     let path = dir.join("report.html");
     write_report(&path, model, &file, &thumbnails)?;
     progress("report.html", 1, 1);

@@ -223,6 +223,7 @@ pub fn report_html(
     }
 
     shape_section(&mut html, model, result);
+    measurements_section(&mut html, result);
     flagged_section(&mut html, result);
     thumbnail_section(&mut html, result, thumbnails)?;
     html.push_str("</body>\n</html>\n");
@@ -800,6 +801,60 @@ fn shape_section(html: &mut String, model: &Model, result: &ResultFile) {
 }
 
 /// The flagged frames with their reasons.
+/// The fitted body's measurements (result.json `measurements`): circumferences at the
+/// model's levels, then every segment's length, volume, mass and centre of mass.
+fn measurements_section(html: &mut String, result: &ResultFile) {
+    let Some(m) = &result.measurements else {
+        return;
+    };
+    html.push_str("<h2>Body measurements</h2>\n");
+    let _ = writeln!(
+        html,
+        "<p>Measured on the fitted skin in the model's rest pose: circumferences as a tape reads them (the section's convex hull), volumes on a {:.0} mm grid. Whole body: {} l, {} kg{}.</p>",
+        m.voxel_m * 1e3,
+        number(m.body.volume_l),
+        number(m.body.mass_kg),
+        if (m.body.density_scale - 1.0).abs() > 1e-12 {
+            format!(
+                " (densities scaled by {} to the given mass)",
+                number(m.body.density_scale)
+            )
+        } else {
+            " (default segment densities)".to_string()
+        }
+    );
+    if !m.circumferences.is_empty() {
+        html.push_str(
+            "<table id=\"circumferences\">\n<tr><th>level</th><th>circumference (cm)</th><th>breadth (cm)</th><th>depth (cm)</th></tr>\n",
+        );
+        for c in &m.circumferences {
+            let _ = writeln!(
+                html,
+                "<tr><td>{}</td><td class=\"num\">{}</td><td class=\"num\">{}</td><td class=\"num\">{}</td></tr>",
+                escape(&c.name),
+                number(c.circumference_cm),
+                number(c.breadth_cm),
+                number(c.depth_cm)
+            );
+        }
+        html.push_str("</table>\n");
+    }
+    html.push_str(
+        "<table id=\"segments\">\n<tr><th>segment</th><th>length (cm)</th><th>volume (l)</th><th>mass (kg)</th></tr>\n",
+    );
+    for seg in &m.segments {
+        let _ = writeln!(
+            html,
+            "<tr><td>{}</td><td class=\"num\">{}</td><td class=\"num\">{}</td><td class=\"num\">{}</td></tr>",
+            escape(&seg.name),
+            number(seg.length_cm),
+            number(seg.volume_l),
+            number(seg.mass_kg)
+        );
+    }
+    html.push_str("</table>\n");
+}
+
 fn flagged_section(html: &mut String, result: &ResultFile) {
     html.push_str("<h2>Flagged frames</h2>\n");
     let flagged: Vec<_> = result
@@ -1115,6 +1170,31 @@ mod tests {
         assert_eq!(
             bound_status(0.1, SHAPE_MIN, SHAPE_MAX),
             Some("out of bounds")
+        );
+    }
+
+    #[test]
+    fn body_measurements_are_tabled_when_the_result_has_them() {
+        let model = Model::human();
+        let mut file = result();
+        let html = report_html(&model, &file, &[]).unwrap();
+        assert!(!html.contains("Body measurements"));
+        let options = crate::measure::MeasureOptions {
+            voxel: 0.012,
+            ..Default::default()
+        };
+        file.measurements =
+            Some(crate::measure::measure(&model, &model.neutral_shape(), &options).unwrap());
+        let html = report_html(&model, &file, &[]).unwrap();
+        let table = &html[html.find("<table id=\"circumferences\"").unwrap()..];
+        let table = &table[..table.find("</table>").unwrap()];
+        for level in model.measure_levels() {
+            assert!(table.contains(&format!("<td>{}</td>", level.name)), "{}", level.name);
+        }
+        let segments = &html[html.find("<table id=\"segments\"").unwrap()..];
+        assert_eq!(
+            segments[..segments.find("</table>").unwrap()].matches("<tr><td>").count(),
+            model.segments().len()
         );
     }
 

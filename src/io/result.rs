@@ -3,7 +3,7 @@
 //!
 //! ```json
 //! {
-//!   "format": "softcap-result", "version": 3, "softcap": "0.1.0", "complete": true,
+//!   "format": "softcap-result", "version": 4, "softcap": "0.1.0", "complete": true,
 //!   "status": "flagged", "flagged_frames": ["000007"],
 //!   "model": "human", "model_sha256": "9f2c…", "up": "z", "cameras": ["01", "02", "03"],
 //!   "fps": 25.0, "fps_from": "capture.json",
@@ -19,7 +19,11 @@
 //!   }, … ],
 //!   "initialization": { "frame": "000000", "clicks": null, "score": 0.82, "hypotheses": [ … ] },
 //!   "sequence_flags": [ … ], "notes": [ … ],
-//!   "timings_s": { "stereo_s": 4.1, … }
+//!   "timings_s": { "stereo_s": 4.1, … },
+//!   "measurements": { "segments": [ { "name": "l_thigh", "length_cm": 42.1, "volume_l": 6.2,
+//!     "mass_kg": 6.5, "com_m": [x, y, z], "inertia_kg_m2": [[…], …], … }, … ],
+//!     "circumferences": [ { "name": "waist", "circumference_cm": 78.3, … }, … ],
+//!     "body": { "volume_l": 70.9, "mass_kg": 72.4, … }, … }
 //! }
 //! ```
 //!
@@ -48,11 +52,12 @@ use crate::field::PosedModel;
 use crate::model::Model;
 use crate::pipeline::init::Hypothesis;
 use crate::pipeline::{Flag, PointSource, Reconstruction, Timings};
+use crate::measure::Measurements;
 use crate::pose::{Pose, Shape};
 
 /// The format's name and version in every file.
 pub const FORMAT: &str = "softcap-result";
-pub const VERSION: u32 = 3;
+pub const VERSION: u32 = 4;
 /// The oldest version this softcap still reads (its missing fields take defaults).
 pub const OLDEST_VERSION: u32 = 1;
 
@@ -94,6 +99,11 @@ pub struct ResultFile {
     pub sequence_flags: Vec<Flag>,
     pub notes: Vec<String>,
     pub timings_s: Timings,
+    /// The fitted body's measurements (lengths, circumferences, volumes, masses, centres
+    /// of mass, inertias; [`crate::measure`]), in the model's rest pose; absent in a
+    /// partial result and in files before version 4.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub measurements: Option<Measurements>,
 }
 
 fn yes() -> bool {
@@ -219,6 +229,7 @@ impl ResultFile {
             sequence_flags: reconstruction.sequence_flags.clone(),
             notes: reconstruction.notes.clone(),
             timings_s: reconstruction.timings.clone(),
+            measurements: None,
         }
     }
 
@@ -276,6 +287,7 @@ impl ResultFile {
             sequence_flags: Vec::new(),
             notes: Vec::new(),
             timings_s: Timings::default(),
+            measurements: None,
         }
     }
 
