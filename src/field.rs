@@ -866,6 +866,51 @@ impl<'m> PosedModel<'m> {
         .y_box(lo, hi)
     }
 
+    /// The world position of a point `z` of segment `s`'s model-file frame (a point that
+    /// moves with the segment and its shape: a skin sample), and its derivative with
+    /// respect to each parameter of [`PosedModel::segment_columns`]`(s)`, in that order,
+    /// into `jacobian`: as [`PosedModel::joint_position_with_jacobian`], plus the
+    /// segment's own shape, `R_s ∂y/∂c` (`∂y/∂ℓ = (0, z_y, 0)`, `∂y/∂w = (z_x τ, 0, 0)`,
+    /// `∂y/∂d = (0, 0, z_z τ)`, `∂y/∂p_k = (z_x w, 0, z_z d) B_k`).
+    pub fn point_with_jacobian(
+        &self,
+        s: usize,
+        z: &Vector3<f64>,
+        jacobian: &mut Vec<Vector3<f64>>,
+    ) -> Point3<f64> {
+        let seg = &self.segments[s];
+        let x = seg.origin + seg.rotation * self.segment_point(s, z);
+        jacobian.clear();
+        jacobian.resize(seg.columns.len(), Vector3::zeros());
+        for (k, column) in jacobian.iter_mut().take(3).enumerate() {
+            column[k] += 1.0;
+        }
+        for t in &self.angle_terms[seg.angle_terms.clone()] {
+            jacobian[t.slot] += t.axis.cross(&(x - t.pivot));
+        }
+        for t in &self.offset_terms[seg.offset_terms.clone()] {
+            jacobian[t.slot] += t.direction;
+        }
+        let shape = SegmentShape {
+            scale: seg.scale,
+            profile: seg.profile,
+            depth: seg.depth_slot.map(|_| usize::MAX),
+            profile_index: seg.profile_slots.map(|p| p.map(|_| usize::MAX)),
+        };
+        let own = point_derivatives(&shape, z);
+        jacobian[seg.length_slot] += seg.rotation * own.length;
+        jacobian[seg.width_slot] += seg.rotation * own.width;
+        if let (Some(slot), Some(d)) = (seg.depth_slot, own.depth) {
+            jacobian[slot] += seg.rotation * d;
+        }
+        for (slot, d) in seg.profile_slots.iter().zip(own.profile) {
+            if let (Some(slot), Some(d)) = (slot, d) {
+                jacobian[*slot] += seg.rotation * d;
+            }
+        }
+        Point3::from(x)
+    }
+
     /// World position of joint `j` (the origin of segment `j`), metres.
     pub fn joint_position(&self, j: usize) -> Point3<f64> {
         Point3::from(self.segments[j].origin)
@@ -902,6 +947,39 @@ impl<'m> PosedModel<'m> {
     }
 }
 
+/// `∂y/∂c` of a point `o` of a segment's model-file frame in its scaled frame `y`, for
+/// each of the segment's coefficients (module docs); `depth` is `None` where the width
+/// is the depth (and takes both terms), a profile entry `None` where the group has no
+/// such coefficient.
+struct PointDerivatives {
+    length: Vector3<f64>,
+    width: Vector3<f64>,
+    depth: Option<Vector3<f64>>,
+    profile: [Option<Vector3<f64>>; 2],
+}
+
+fn point_derivatives(shape: &SegmentShape, o: &Vector3<f64>) -> PointDerivatives {
+    let at = shape.profile_at(o.y);
+    let (w, d) = (shape.scale.x, shape.scale.z);
+    let (width, depth) = match shape.depth {
+        Some(_) => (
+            Vector3::new(o.x * at.tau, 0.0, 0.0),
+            Some(Vector3::new(0.0, 0.0, o.z * at.tau)),
+        ),
+        None => (Vector3::new(o.x * at.tau, 0.0, o.z * at.tau), None),
+    };
+    let profile = std::array::from_fn(|k| {
+        (shape.profile.is_some() && shape.profile_index[k].is_some())
+            .then(|| Vector3::new(o.x * w, 0.0, o.z * d) * at.basis[k])
+    });
+    PointDerivatives {
+        length: Vector3::new(0.0, o.y, 0.0),
+        width,
+        depth,
+        profile,
+    }
+}
+
 /// `∂y/∂c` of a child offset `o` (model file) in parent segment `a`'s scaled frame, for
 /// every coefficient `c` of `a`'s group (layout index, local direction).
 fn offset_derivatives(
@@ -912,24 +990,14 @@ fn offset_derivatives(
 ) -> Vec<(usize, Vector3<f64>)> {
     let layout = model.layout();
     let g = model.segments()[a].shape_group;
-    let at = shape.profile_at(o.y);
-    let (w, d) = (shape.scale.x, shape.scale.z);
-    let mut out = vec![(layout.length(g), Vector3::new(0.0, o.y, 0.0))];
-    match shape.depth {
-        Some(depth) => {
-            out.push((layout.width(g), Vector3::new(o.x * at.tau, 0.0, 0.0)));
-            out.push((depth, Vector3::new(0.0, 0.0, o.z * at.tau)));
-        }
-        None => out.push((
-            layout.width(g),
-            Vector3::new(o.x * at.tau, 0.0, o.z * at.tau),
-        )),
+    let d = point_derivatives(shape, o);
+    let mut out = vec![(layout.length(g), d.length), (layout.width(g), d.width)];
+    if let (Some(i), Some(v)) = (shape.depth, d.depth) {
+        out.push((i, v));
     }
-    if shape.profile.is_some() {
-        for (k, index) in shape.profile_index.iter().enumerate() {
-            if let Some(i) = index {
-                out.push((*i, Vector3::new(o.x * w, 0.0, o.z * d) * at.basis[k]));
-            }
+    for (index, v) in shape.profile_index.iter().zip(d.profile) {
+        if let (Some(i), Some(v)) = (index, v) {
+            out.push((*i, v));
         }
     }
     out
@@ -1086,6 +1154,51 @@ proximal = { bounds = [0.6, 1.6] }
             }
             check_state(&model, &params, &mut rng, 60);
             check_joint_positions(&model, &params);
+        }
+    }
+
+    #[test]
+    fn body_points_match_finite_differences() {
+        let shaped = Model::from_toml_str(SHAPED, "shaped.toml").expect("test model");
+        let mut rng = StdRng::seed_from_u64(29);
+        for model in [Model::human(), shaped] {
+            let pose = random_pose(&model, &mut rng, 0.8, 0.2);
+            let mut params = pose.to_params(&model.neutral_shape());
+            let n = model.layout().pose_len();
+            for p in &mut params[n..] {
+                *p = rng.random_range(0.7..1.4);
+            }
+            let posed = PosedModel::from_params(&model, &params);
+            let cols = model.layout().len();
+            let mut jac = Vec::new();
+            for s in 0..model.segments().len() {
+                let z = Vector3::new(
+                    rng.random_range(-0.05..0.05),
+                    rng.random_range(-0.3..0.2),
+                    rng.random_range(-0.05..0.05),
+                );
+                posed.point_with_jacobian(s, &z, &mut jac);
+                let mut analytic = vec![0.0; 3 * cols];
+                for (c, d) in posed.segment_columns(s).iter().zip(&jac) {
+                    for k in 0..3 {
+                        analytic[k * cols + c] += d[k];
+                    }
+                }
+                let mut numeric = vec![0.0; 3 * cols];
+                for k in 0..3 {
+                    let d = central_difference(
+                        |q| {
+                            let p = PosedModel::from_params(&model, q);
+                            p.point_with_jacobian(s, &z, &mut Vec::new())[k]
+                        },
+                        &params,
+                        1e-6,
+                    );
+                    numeric[k * cols..(k + 1) * cols].copy_from_slice(&d);
+                }
+                let check = compare_jacobians(&analytic, &numeric, cols);
+                assert!(check.max_relative_error < 1e-6, "{} {s}: {check:?}", model.name);
+            }
         }
     }
 

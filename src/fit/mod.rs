@@ -330,8 +330,10 @@ const MIN_SUBSAMPLED: usize = 256;
 /// information in this residual (log of a vanishing field).
 #[inline]
 fn residual_of(kind: Residual, target: Target, f: f64) -> Option<(f64, f64)> {
-    if target == Target::Residual {
-        return Some((f, 1.0));
+    match target {
+        Target::Residual => return Some((f, 1.0)),
+        Target::AtMostZero => return Some(if f > 0.0 { (f, 1.0) } else { (0.0, 0.0) }),
+        _ => {}
     }
     let (r, dr) = match kind {
         Residual::Field => (f - LEVEL, 1.0),

@@ -7,6 +7,7 @@
 //! turns them into residuals, weights each type by Eq. 6 and solves. New types plug in
 //! by implementing [`ObservationSet`]; the solver does not change.
 
+mod inside;
 mod joints;
 mod keypoints;
 mod rays;
@@ -14,6 +15,7 @@ mod sight;
 
 use nalgebra::Point3;
 
+pub use inside::{INSIDE_MARGIN_PX, MaskInclusion, SignedDistance, SkinSamples};
 pub use joints::{JointTarget, JointTargets};
 pub use keypoints::{Keypoint, Keypoints};
 pub use rays::{Ray, RayPeak, RaySet};
@@ -32,6 +34,11 @@ pub enum Target {
     /// to where it was seen along one axis); the field residuals' transformations do not
     /// apply to it.
     Residual,
+    /// The value is a residual (as [`Target::Residual`]) that only counts where it is
+    /// positive, a one-sided constraint (a skin point at most on a mask's outline). Its
+    /// derivative is given everywhere, so that Eq. 6 weighs the type by its whole
+    /// potential, not by the few observations violated at the start of a solve.
+    AtMostZero,
 }
 
 /// Reusable buffers of [`ObservationSet::linearize`].
@@ -171,6 +178,9 @@ pub struct FrameObservations {
     pub background: Vec<RaySet>,
     /// Lines of sight to the points, which the body must not block.
     pub free_space: Option<SightLines>,
+    /// The skin inside every view's mask (a silhouette term of its own, on with
+    /// masks).
+    pub inside: Option<MaskInclusion>,
     /// 3-D joint positions (e.g. triangulated detections from a wide-baseline rig).
     pub joints: Option<JointTargets>,
     /// 2-D joint positions in the views (an initialization's clicks).
@@ -188,7 +198,8 @@ impl FrameObservations {
         self.collect(true)
     }
 
-    /// The sets without the silhouette and background rays.
+    /// The sets without the silhouette terms (contour and background rays, the skin
+    /// inside the masks).
     pub fn without_silhouettes(&self) -> Vec<&dyn ObservationSet> {
         self.collect(false)
     }
@@ -201,6 +212,9 @@ impl FrameObservations {
         if silhouettes {
             v.extend(self.silhouettes.iter().map(|s| s as &dyn ObservationSet));
             v.extend(self.background.iter().map(|s| s as &dyn ObservationSet));
+            if let Some(i) = &self.inside {
+                v.push(i);
+            }
         }
         if let Some(f) = &self.free_space {
             v.push(f);

@@ -28,6 +28,7 @@
 //! Without masks, stereo sees the whole scene and the subject is cut out of it
 //! ([`isolate_subject`]).
 
+use std::sync::Arc;
 use std::time::Instant;
 
 use image::{GrayImage, RgbImage};
@@ -43,7 +44,10 @@ use crate::contour::{
     ContourOptions, background_band, mask_contour_rays, model_outside_mask, rays_through,
 };
 use crate::field::PosedModel;
-use crate::observation::{FrameObservations, PointCloud, Ray, RaySet, SightLines};
+use crate::observation::{
+    FrameObservations, MaskInclusion, PointCloud, Ray, RaySet, SightLines, SignedDistance,
+    SkinSamples,
+};
 use crate::pipeline::quality::SCORING_VOXEL;
 use crate::render::model_silhouettes;
 use crate::skeleton::Axis;
@@ -75,6 +79,13 @@ pub struct Lambdas {
     pub free_space: f64,
     /// Background rays near the masks' silhouettes. Default 1.
     pub background: f64,
+    /// The skin inside the masks ([`crate::observation::MaskInclusion`]). Default 1.
+    #[serde(default = "one")]
+    pub inside: f64,
+}
+
+fn one() -> f64 {
+    1.0
 }
 
 impl Default for Lambdas {
@@ -85,6 +96,7 @@ impl Default for Lambdas {
             keypoints: 1.0,
             free_space: 1.0,
             background: 1.0,
+            inside: 1.0,
         }
     }
 }
@@ -147,6 +159,10 @@ pub struct EvidenceOptions {
     pub free_space_lines: usize,
     /// They stop this far short of their point, metres (stereo noise). Default 0.03.
     pub free_space_margin: f64,
+    /// With masks: the skin must project inside every view's mask
+    /// ([`crate::observation::MaskInclusion`]), at skin samples this far apart (metres),
+    /// evaluated at every iteration of a fit. `None` turns it off. Default 3 cm.
+    pub inside_spacing: Option<f64>,
     /// Default [`HullOptions::default`].
     pub hull: HullOptions,
     /// Default [`Lambdas::default`].
@@ -172,6 +188,7 @@ impl Default for EvidenceOptions {
             outside_spacing: 4,
             outside_max: 400,
             free_space_margin: 0.03,
+            inside_spacing: Some(0.03),
             hull: HullOptions::default(),
             lambdas: Lambdas::default(),
         }
@@ -215,6 +232,8 @@ pub struct CaptureEvidence<'c> {
     aim: Option<Aim>,
     /// Focal length (px) and image height of the stereo reference camera.
     reference_view: Option<(f64, f64)>,
+    /// The model's skin samples, for the skin inside the masks.
+    skin: Option<Arc<SkinSamples>>,
 }
 
 impl<'c> CaptureEvidence<'c> {
@@ -254,7 +273,19 @@ impl<'c> CaptureEvidence<'c> {
             body_size,
             up: up.unit(),
             reference_view,
+            skin: None,
         })
+    }
+
+    /// Keeps `model`'s skin inside the masks (when [`EvidenceOptions::inside_spacing`]
+    /// asks for it and the capture's masks are used).
+    pub fn with_skin_of(mut self, model: &crate::model::Model) -> CaptureEvidence<'c> {
+        if let Some(spacing) = self.options.inside_spacing
+            && self.uses_masks()
+        {
+            self.skin = Some(Arc::new(SkinSamples::of(model, spacing)));
+        }
+        self
     }
 
     /// The capture.
@@ -329,6 +360,14 @@ impl<'c> CaptureEvidence<'c> {
                     rays
                 } else {
                     Vec::new()
+                },
+                inside: match (&self.skin, &frame.masks) {
+                    (Some(skin), Some(masks))
+                        if self.options.silhouettes == SilhouetteSource::Masks =>
+                    {
+                        self.inside(skin, masks)?
+                    }
+                    _ => None,
                 },
                 silhouettes,
                 free_space,
@@ -574,6 +613,28 @@ impl<'c> CaptureEvidence<'c> {
                 self.background_set(named, &pixels)
             })
             .collect()
+    }
+
+    /// The skin inside every view's mask: the samples and each mask's signed distance.
+    fn inside(
+        &self,
+        skin: &Arc<SkinSamples>,
+        masks: &[GrayImage],
+    ) -> Result<Option<MaskInclusion>, PipelineError> {
+        let views: Vec<(Camera, Arc<SignedDistance>)> = self
+            .capture
+            .calibration()
+            .cameras()
+            .zip(masks)
+            .map(|(c, m)| (c.clone(), Arc::new(SignedDistance::of_mask(m))))
+            .collect();
+        if views.is_empty() || skin.points.is_empty() {
+            return Ok(None);
+        }
+        Ok(Some(
+            MaskInclusion::new(skin.clone(), views, "the masks")?
+                .with_lambda(self.options.lambdas.inside)?,
+        ))
     }
 
     fn image_rays(

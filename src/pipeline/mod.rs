@@ -1168,6 +1168,7 @@ fn residual_rms(posed: &PosedModel, observations: &FrameObservations) -> BTreeMa
             let v = set.value(posed, k);
             let r = match set.target() {
                 Target::Residual => v,
+                Target::AtMostZero => v.max(0.0),
                 Target::Level => v - LEVEL,
                 Target::AtMostLevel => (v - LEVEL).max(0.0),
             };

@@ -118,7 +118,8 @@ impl<'c> CaptureSequence<'c> {
             ));
         }
         Ok(CaptureSequence {
-            evidence: CaptureEvidence::new(capture, body, model.up(), options.evidence.clone())?,
+            evidence: CaptureEvidence::new(capture, body, model.up(), options.evidence.clone())?
+                .with_skin_of(model),
             frames,
             views_cache,
             init_source: options.init_source.clone(),
