@@ -1197,7 +1197,11 @@ proximal = { bounds = [0.6, 1.6] }
                     numeric[k * cols..(k + 1) * cols].copy_from_slice(&d);
                 }
                 let check = compare_jacobians(&analytic, &numeric, cols);
-                assert!(check.max_relative_error < 1e-6, "{} {s}: {check:?}", model.name);
+                assert!(
+                    check.max_relative_error < 1e-6,
+                    "{} {s}: {check:?}",
+                    model.name
+                );
             }
         }
     }

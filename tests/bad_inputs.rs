@@ -1069,6 +1069,49 @@ fn rows() -> Vec<Row> {
             },
             exit: 1,
         },
+        // shape spaces
+        Row {
+            input: "a shape coefficient without bounds",
+            args: &["model", "check", "shape_no_bounds.toml"],
+            setup: |d| bad_model(d, "shape_no_bounds.toml"),
+            exit: 1,
+        },
+        Row {
+            input: "a shape coefficient softcap does not know",
+            args: &["model", "check", "shape_unknown_coefficient.toml"],
+            setup: |d| bad_model(d, "shape_unknown_coefficient.toml"),
+            exit: 1,
+        },
+        Row {
+            input: "shape bounds that leave out 1 (the file's own size)",
+            args: &["model", "check", "shape_bad_bounds.toml"],
+            setup: |d| bad_model(d, "shape_bad_bounds.toml"),
+            exit: 1,
+        },
+        Row {
+            input: "a profile on a segment whose metaballs lie at one place along the bone",
+            args: &["model", "check", "shape_flat_profile.toml"],
+            setup: |d| bad_model(d, "shape_flat_profile.toml"),
+            exit: 1,
+        },
+        Row {
+            input: "a tie between unlike segments (a leg and an arm in one shape group)",
+            args: &["model", "check", "shape_unlike_tie.toml"],
+            setup: |d| bad_model(d, "shape_unlike_tie.toml"),
+            exit: 1,
+        },
+        Row {
+            input: "a [shape.<group>] table for a group no joint has",
+            args: &["model", "check", "shape_unknown_group.toml"],
+            setup: |d| bad_model(d, "shape_unknown_group.toml"),
+            exit: 1,
+        },
+        Row {
+            input: "--mass 0 for a capture",
+            args: &["capture", "cap", "--mass", "0", "-o", "out"],
+            setup: cesium,
+            exit: 1,
+        },
         // body measurements
         Row {
             input: "a measurement level on a segment the model does not have",

@@ -41,6 +41,32 @@ fn malformed_files_are_reported_with_file_line_and_problem() {
             Some(12),
         ),
         ("bad_axis.toml", "bad DOF axis sequence `xw`", Some(12)),
+        ("shape_no_bounds.toml", "`depth` has no bounds", Some(12)),
+        (
+            "shape_unknown_coefficient.toml",
+            "`middle` is not a shape coefficient",
+            Some(12),
+        ),
+        (
+            "shape_bad_bounds.toml",
+            "bounds [1.2, 2] must be finite, positive and hold 1",
+            Some(10),
+        ),
+        (
+            "shape_flat_profile.toml",
+            "`distal` needs a profile along the bone",
+            Some(12),
+        ),
+        (
+            "shape_unlike_tie.toml",
+            "joint `r_arm` shares shape group `leg` with joint `l_leg`",
+            Some(21),
+        ),
+        (
+            "shape_unknown_group.toml",
+            "no joint has `shape = \"torso\"`",
+            Some(9),
+        ),
         ("repeated_axis.toml", "bad DOF axis sequence `xx`", Some(12)),
         (
             "inverted_limits.toml",

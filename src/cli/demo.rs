@@ -132,6 +132,7 @@ pub fn run(args: DemoArgs) -> anyhow::Result<()> {
         "joint_angle_rms_deg": scores.angle_rms_deg,
         "shape_error_percent_max": scores.worst_shape_percent,
         "shape_error_percent_mean": scores.mean_shape_percent,
+        "shape_error_percent": scores.shape_percent,
         "holdout_iou": scores.holdout_iou,
         "worst_frame_holdout_iou": scores.worst_holdout_iou,
         "flagged_frames": scores.flagged,
@@ -194,6 +195,8 @@ struct Scores {
     angle_rms_deg: f64,
     worst_shape_percent: f64,
     mean_shape_percent: f64,
+    /// Per coefficient, by name.
+    shape_percent: std::collections::BTreeMap<String, f64>,
     holdout_iou: f64,
     worst_holdout_iou: f64,
     flagged: usize,
@@ -264,6 +267,11 @@ fn score(scene: &Scene, capture_dir: &Path, result: &Path) -> anyhow::Result<Sco
         angle_rms_deg: (angle_sq.0 / angle_sq.1.max(1) as f64).sqrt(),
         worst_shape_percent: shape_errors.iter().copied().fold(0.0, f64::max),
         mean_shape_percent: mean(&shape_errors),
+        shape_percent: model.layout().names()[model.layout().pose_len()..]
+            .iter()
+            .cloned()
+            .zip(shape_errors.iter().copied())
+            .collect(),
         holdout_iou: mean(&ious),
         worst_holdout_iou: ious.iter().copied().fold(1.0, f64::min),
         flagged: file.frames.iter().filter(|f| !f.trusted).count(),

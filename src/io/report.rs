@@ -1189,11 +1189,17 @@ mod tests {
         let table = &html[html.find("<table id=\"circumferences\"").unwrap()..];
         let table = &table[..table.find("</table>").unwrap()];
         for level in model.measure_levels() {
-            assert!(table.contains(&format!("<td>{}</td>", level.name)), "{}", level.name);
+            assert!(
+                table.contains(&format!("<td>{}</td>", level.name)),
+                "{}",
+                level.name
+            );
         }
         let segments = &html[html.find("<table id=\"segments\"").unwrap()..];
         assert_eq!(
-            segments[..segments.find("</table>").unwrap()].matches("<tr><td>").count(),
+            segments[..segments.find("</table>").unwrap()]
+                .matches("<tr><td>")
+                .count(),
             model.segments().len()
         );
     }

@@ -49,10 +49,10 @@ use serde::{Deserialize, Serialize};
 use super::pose::{angles_by_name, pose_from_names, shape_by_name, shape_from_names};
 use super::{IoError, write_atomic};
 use crate::field::PosedModel;
+use crate::measure::Measurements;
 use crate::model::Model;
 use crate::pipeline::init::Hypothesis;
 use crate::pipeline::{Flag, PointSource, Reconstruction, Timings};
-use crate::measure::Measurements;
 use crate::pose::{Pose, Shape};
 
 /// The format's name and version in every file.

@@ -108,7 +108,8 @@ impl SignedDistance {
             self.at_pixel(x0, y1),
             self.at_pixel(x1, y1),
         );
-        let value = a * (1.0 - fx) * (1.0 - fy) + b * fx * (1.0 - fy) + c * (1.0 - fx) * fy + d * fx * fy;
+        let value =
+            a * (1.0 - fx) * (1.0 - fy) + b * fx * (1.0 - fy) + c * (1.0 - fx) * fy + d * fx * fy;
         let gradient = Vector2::new(
             (b - a) * (1.0 - fy) + (d - c) * fy,
             (c - a) * (1.0 - fx) + (d - b) * fx,
@@ -319,7 +320,13 @@ mod tests {
             image::Luma([if d <= r { 255 } else { 0 }])
         });
         let sd = SignedDistance::of_mask(&mask);
-        for (x, y) in [(63.2, 47.9), (60.0, 20.0), (95.5, 50.2), (70.3, 61.7), (10.0, 90.0)] {
+        for (x, y) in [
+            (63.2, 47.9),
+            (60.0, 20.0),
+            (95.5, 50.2),
+            (70.3, 61.7),
+            (10.0, 90.0),
+        ] {
             let truth = ((x - cx) * (x - cx) + (y - cy) * (y - cy)).sqrt() - r;
             let (d, g) = sd.sample(&Point2::new(x, y)).unwrap();
             assert!((d - truth).abs() < 1.0, "({x}, {y}): {d} vs {truth}");

@@ -646,7 +646,7 @@ pub fn initialize(
         let start = if frame.clicks.is_none() && options.limb_search {
             refine_limbs(
                 model,
-                frame,
+                frame.judge,
                 &sets,
                 &tried[i].1,
                 &shape,
@@ -654,6 +654,7 @@ pub fn initialize(
                 &configurations,
                 options,
             )
+            .0
         } else {
             tried[i].1.clone()
         };
@@ -774,25 +775,26 @@ fn limb_configurations(model: &Model, limbs: &[Vec<usize>]) -> Vec<Vec<Vec<(usiz
 }
 
 /// `pose` with each limb, in turn, set to every posture of `configurations` and fitted
-/// briefly (that limb only); a posture is kept when the frame then agrees better.
+/// briefly (that limb only); a posture is kept when the frame then agrees better
+/// (`judge`). Returns the pose and the limbs (indices of `limbs`) changed.
 #[allow(clippy::too_many_arguments)]
 fn refine_limbs(
     model: &Model,
-    frame: &InitFrame,
+    judge: &Judge,
     sets: &[&dyn crate::observation::ObservationSet],
     pose: &Pose,
     shape: &Shape,
     limbs: &[Vec<usize>],
     configurations: &[Vec<Vec<(usize, f64)>>],
     options: &InitOptions,
-) -> Pose {
+) -> (Pose, Vec<usize>) {
     let layout = model.layout();
     let mut best = pose.clone();
-    let mut best_score = frame
-        .judge
+    let mut best_score = judge
         .agreement(&PosedModel::new(model, &best, shape))
         .score();
-    for (chain, configs) in limbs.iter().zip(configurations) {
+    let mut changed = Vec::new();
+    for (limb, configs) in configurations.iter().enumerate().take(limbs.len()) {
         if configs.len() < 2 {
             continue;
         }
@@ -805,19 +807,82 @@ fn refine_limbs(
             }
             trial.clamp_to_limits(layout);
             let (fitted, _) = fit_pose(model, sets, &trial, shape, Some(&free), &options.limb);
-            let score = frame
-                .judge
+            let score = judge
                 .agreement(&PosedModel::new(model, &fitted, shape))
                 .score();
             if score > best_score + 1e-6 {
                 best = fitted;
                 best_score = score;
+                if !changed.contains(&limb) {
+                    changed.push(limb);
+                }
             }
         }
-        let _ = chain;
     }
-    best
+    (best, changed)
 }
+
+/// Per-limb recovery of a tracked frame (docs/method.md §5): the limbs `which` (indices
+/// of [`limb_chains`]) searched again, each in turn, from the postures of the model's
+/// named poses and from its current one turned by ±[`RECOVERY_SWING`] about each axis of
+/// its main joint (its first with three DOFs, else its first), each fitted briefly and
+/// kept where every view then agrees better. Returns the pose and the names of the limbs changed (by their first joint).
+pub fn recover_limbs(
+    model: &Model,
+    judge: &Judge,
+    sets: &[&dyn crate::observation::ObservationSet],
+    pose: &Pose,
+    shape: &Shape,
+    which: &[usize],
+    options: &InitOptions,
+) -> (Pose, Vec<String>) {
+    let limbs = limb_chains(model);
+    let named = limb_configurations(model, &limbs);
+    let joints = model.skeleton().joints();
+    let layout = model.layout();
+    let mut picked = Vec::new();
+    let mut configs = Vec::new();
+    for &l in which {
+        let (Some(chain), Some(named)) = (limbs.get(l), named.get(l)) else {
+            continue;
+        };
+        let mut own = named.clone();
+        // The limb as it is, then swung about each axis of its first joint.
+        let current: Vec<(usize, f64)> = own[0].iter().map(|&(a, _)| (a, pose.angles[a])).collect();
+        own.insert(0, current.clone());
+        // The limb's main joint: its first with three DOFs (a shoulder rather than its
+        // clavicle, a hip), else its first.
+        let main = chain
+            .iter()
+            .take(2)
+            .find(|&&j| joints[j].dofs.len() == 3)
+            .unwrap_or(&chain[0]);
+        let first = &joints[*main];
+        for k in 0..first.dofs.len() {
+            for sign in [-1.0, 1.0] {
+                let mut c = current.clone();
+                if let Some(entry) = c.iter_mut().find(|(a, _)| *a == first.first_angle + k) {
+                    let i = layout.angle(entry.0);
+                    entry.1 = (entry.1 + sign * RECOVERY_SWING)
+                        .clamp(layout.lower()[i], layout.upper()[i]);
+                }
+                own.push(c);
+            }
+        }
+        picked.push(chain.clone());
+        configs.push(own);
+    }
+    let (best, changed) = refine_limbs(model, judge, sets, pose, shape, &picked, &configs, options);
+    let names = changed
+        .iter()
+        .map(|&i| joints[picked[i][0]].name.clone())
+        .collect();
+    (best, names)
+}
+
+/// How far per-limb recovery swings a limb's first joint from its tracked posture,
+/// radians (45°).
+pub const RECOVERY_SWING: f64 = std::f64::consts::FRAC_PI_4;
 
 /// The body's facing: the horizontal direction it faces, from its left and right joints
 /// (`l_…` and `r_…` pairs): forward = left × up. `None` for a model without such pairs.

@@ -153,6 +153,74 @@ pub struct CaptureOptions {
     /// tunables, for initialization (when there is no `init.json`) and as observations
     /// of every frame; `None` ignores them. Default used.
     pub keypoints: Option<detections::DetectionOptions>,
+    /// Per-limb recovery in tracking: a limb the views contradict is searched again.
+    /// Default [`LimbRecovery::default`]; `None` turns it off.
+    pub limb_recovery: Option<LimbRecovery>,
+}
+
+/// When tracking searches a limb again ([`init::recover_limbs`]): a limb whose skin
+/// stands outside a view's mask, or every limb when a view's mask is suddenly left more
+/// uncovered than in the frame tracking came from (a limb the fit kept behind the trunk
+/// while the view shows it coming out beside it; a steady shortfall, a body wider than
+/// the model, is no reason).
+#[derive(Debug, Clone, PartialEq)]
+pub struct LimbRecovery {
+    /// Pixels outside a mask. Default 5.
+    pub protrusion_px: f64,
+    /// Rise, from the previous frame, of the share of a view's mask pixels the model
+    /// leaves uncovered. Default 0.02.
+    pub uncovered_rise: f64,
+}
+
+impl Default for LimbRecovery {
+    fn default() -> Self {
+        LimbRecovery {
+            protrusion_px: 5.0,
+            uncovered_rise: 0.02,
+        }
+    }
+}
+
+impl LimbRecovery {
+    /// The limbs ([`init::limb_chains`] indices) to search again at `posed`, whose
+    /// agreement with the frame is `agreement` (and `previous` that of the frame tracking
+    /// came from).
+    pub fn limbs_to_search(
+        &self,
+        model: &Model,
+        posed: &PosedModel,
+        observations: &FrameObservations,
+        agreement: &Agreement,
+        previous: Option<&Agreement>,
+    ) -> Vec<usize> {
+        let limbs = init::limb_chains(model);
+        let rose = previous.is_some_and(|p| {
+            agreement
+                .uncovered
+                .iter()
+                .zip(&p.uncovered)
+                .any(|(now, before)| match (now, before) {
+                    (Some(now), Some(before)) => now - before > self.uncovered_rise,
+                    _ => false,
+                })
+        });
+        if rose {
+            return (0..limbs.len()).collect();
+        }
+        let Some(inside) = &observations.inside else {
+            return Vec::new();
+        };
+        let protrusion = inside.protrusion(posed);
+        (0..limbs.len())
+            .filter(|&l| {
+                limbs[l].iter().any(|&s| {
+                    protrusion
+                        .iter()
+                        .any(|per_segment| per_segment[s] > self.protrusion_px)
+                })
+            })
+            .collect()
+    }
 }
 
 impl Default for CaptureOptions {
@@ -174,6 +242,7 @@ impl Default for CaptureOptions {
             threads: None,
             resume: None,
             keypoints: Some(detections::DetectionOptions::default()),
+            limb_recovery: Some(LimbRecovery::default()),
         }
     }
 }
@@ -400,6 +469,8 @@ struct Working {
     iterations: usize,
     tracking_agreement: Option<Agreement>,
     reinitialized: bool,
+    /// The limbs (by their first joint) per-limb recovery searched again and kept.
+    recovered: Vec<String>,
     failure: Option<FitFailure>,
 }
 
@@ -433,6 +504,7 @@ impl Working {
             iterations: state.iterations,
             tracking_agreement: state.agreement.clone(),
             reinitialized: state.reinitialized,
+            recovered: Vec::new(),
             failure: state.failure.as_ref().map(resume::FailureState::failure),
         })
     }
@@ -565,6 +637,13 @@ pub fn reconstruct_sequence(
                 names[i]
             )));
         }
+        if !frame.recovered.is_empty() {
+            progress(Progress::Note(format!(
+                "frame {}: {} searched again (the views contradicted the tracked limb) and kept",
+                names[i],
+                frame.recovered.join(", ")
+            )));
+        }
         done += 1;
         let state = frame.state();
         progress(Progress::Tracked {
@@ -672,6 +751,7 @@ pub fn reconstruct_sequence(
             options.trust.inlier_distance,
         )
         .with_keypoints(w.evidence.observations.keypoints.as_ref())
+        .with_inside(w.evidence.observations.inside.as_ref())
         .with_voxel(quality::SCORING_VOXEL);
         let agreement = judge.agreement(&posed);
         let mut flags = quality::flags(&agreement, &cameras, &options.trust);
@@ -787,7 +867,8 @@ fn initialize(
             own_keypoints
                 .then_some(evidence.observations.keypoints.as_ref())
                 .flatten(),
-        );
+        )
+        .with_inside(evidence.observations.inside.as_ref());
         let frame = init::InitFrame {
             name: &names[first],
             observations: &evidence.observations,
@@ -849,6 +930,7 @@ fn initialize(
             iterations: candidate.iterations,
             tracking_agreement: Some(candidate.agreement.clone()),
             reinitialized: false,
+            recovered: Vec::new(),
             failure: None,
         };
         // Silhouettes that follow the model (image contours) need a model to follow:
@@ -1041,10 +1123,9 @@ impl Tracking<'_> {
             // agrees much worse has lost the body.
             let reference = work[from]
                 .as_ref()
-                .and_then(|w| w.tracking_agreement.as_ref())
-                .map(Agreement::score);
+                .and_then(|w| w.tracking_agreement.clone());
             let frame = self
-                .frame(i, &prediction, reference, timings)
+                .frame(i, &prediction, reference.as_ref(), timings)
                 .map_err(PipelineError::in_frame(&self.sequence.frame_names()[i]))?;
             done(i, &frame);
             work[i] = Some(frame);
@@ -1058,7 +1139,7 @@ impl Tracking<'_> {
         &self,
         i: usize,
         prediction: &Pose,
-        reference: Option<f64>,
+        reference: Option<&Agreement>,
         timings: &mut Timings,
     ) -> Result<Working, PipelineError> {
         let (sequence, model, shape, options, free_pose) = (
@@ -1083,6 +1164,7 @@ impl Tracking<'_> {
                 iterations: 0,
                 tracking_agreement: None,
                 reinitialized: false,
+                recovered: Vec::new(),
                 failure: None,
             });
         }
@@ -1104,9 +1186,11 @@ impl Tracking<'_> {
             evidence.observations.points.as_ref(),
             options.trust.inlier_distance,
         )
-        .with_keypoints(evidence.observations.keypoints.as_ref());
+        .with_keypoints(evidence.observations.keypoints.as_ref())
+        .with_inside(evidence.observations.inside.as_ref());
         let mut agreement = judge.agreement(&PosedModel::new(model, &pose, shape));
-        let dropped = reference.is_some_and(|r| agreement.score() < options.init.lost_ratio * r);
+        let dropped =
+            reference.is_some_and(|r| agreement.score() < options.init.lost_ratio * r.score());
         let lost = dropped || matches!(failure, Some(FitFailure::NonFinite { .. }));
         if lost && self.reinitialize {
             let frame = init::InitFrame {
@@ -1129,6 +1213,32 @@ impl Tracking<'_> {
                 reinitialized = true;
             }
         }
+        let mut recovered = Vec::new();
+        if !reinitialized && let Some(recovery) = &options.limb_recovery {
+            let posed = PosedModel::new(model, &pose, shape);
+            let which = recovery.limbs_to_search(
+                model,
+                &posed,
+                &evidence.observations,
+                &agreement,
+                reference,
+            );
+            if !which.is_empty() {
+                let (start, changed) =
+                    init::recover_limbs(model, &judge, &sets, &pose, shape, &which, &options.init);
+                if !changed.is_empty() {
+                    let (refit, fit) =
+                        fit_pose(model, &sets, &start, shape, free_pose, &options.track.fit);
+                    iterations += fit.iterations();
+                    let better = judge.agreement(&PosedModel::new(model, &refit, shape));
+                    if better.score() > agreement.score() {
+                        pose = refit;
+                        agreement = better;
+                        recovered = changed;
+                    }
+                }
+            }
+        }
         drop(judge);
         timings.tracking_s += t.elapsed().as_secs_f64();
         Ok(Working {
@@ -1138,6 +1248,7 @@ impl Tracking<'_> {
             iterations,
             tracking_agreement: Some(agreement),
             reinitialized,
+            recovered,
             failure,
         })
     }

@@ -13,7 +13,7 @@ use rayon::prelude::*;
 use crate::camera::Camera;
 use crate::contour::iou;
 use crate::field::PosedModel;
-use crate::observation::{Keypoints, ObservationSet, PointCloud};
+use crate::observation::{Keypoints, MaskInclusion, ObservationSet, PointCloud};
 use crate::render::model_silhouettes;
 
 /// Thresholds of [`flags`].
@@ -32,10 +32,19 @@ pub struct TrustOptions {
     /// image height. Default 0.03 (58 px at 1920 rows).
     #[serde(default = "default_max_keypoint_error")]
     pub max_keypoint_error: f64,
+    /// A frame is flagged when a segment's skin stands more than this many pixels
+    /// outside a view's mask (views with masks only): a limb the views contradict.
+    /// Default 8.
+    #[serde(default = "default_max_protrusion_px")]
+    pub max_protrusion_px: f64,
 }
 
 fn default_max_keypoint_error() -> f64 {
     0.03
+}
+
+fn default_max_protrusion_px() -> f64 {
+    8.0
 }
 
 /// The keypoint error (fraction of the image height) at which [`Agreement::score`]'s
@@ -49,6 +58,7 @@ impl Default for TrustOptions {
             inlier_distance: 0.02,
             min_iou: 0.6,
             max_keypoint_error: default_max_keypoint_error(),
+            max_protrusion_px: default_max_protrusion_px(),
         }
     }
 }
@@ -72,6 +82,15 @@ pub enum Flag {
     Reinitialized,
     /// The detector's keypoints lie far from the fitted joints.
     KeypointMismatch { error: f64, needed: f64 },
+    /// A segment's skin stands outside a view's mask: the fit contradicts that view
+    /// there.
+    LimbOutside {
+        segment: String,
+        camera: String,
+        /// How far outside, pixels.
+        px: f64,
+        allowed: f64,
+    },
     /// The frame had no usable evidence (no points, no silhouettes).
     NoEvidence,
     /// The solver could not run (a non-finite cost).
@@ -111,6 +130,15 @@ impl std::fmt::Display for Flag {
                 error * 100.0,
                 needed * 100.0
             ),
+            Flag::LimbOutside {
+                segment,
+                camera,
+                px,
+                allowed,
+            } => write!(
+                f,
+                "camera {camera}: {segment} stands {px:.0} px outside the mask (at most {allowed:.0})"
+            ),
             Flag::Reinitialized => write!(f, "tracking was lost and the body re-initialized"),
             Flag::NoEvidence => write!(f, "no points and no silhouettes"),
             Flag::FitFailed { reason } => write!(f, "the fit failed: {reason}"),
@@ -139,6 +167,15 @@ pub struct Agreement {
     /// keypoints.
     #[serde(default)]
     pub keypoints: Option<f64>,
+    /// Per view with a real mask: the share of the mask's pixels the model's silhouette
+    /// does not cover (a limb the fit left out); `None` otherwise.
+    #[serde(default)]
+    pub uncovered: Vec<Option<f64>>,
+    /// Per view with a real mask and the skin samples of the inside term: the segment
+    /// that stands furthest outside the mask and by how many pixels (≤ 0 when the whole
+    /// body is inside); `None` otherwise.
+    #[serde(default)]
+    pub protrusion: Vec<Option<(String, f64)>>,
 }
 
 impl Agreement {
@@ -167,6 +204,7 @@ pub struct Judge<'a> {
     real_masks: bool,
     points: Option<&'a PointCloud>,
     keypoints: Option<&'a Keypoints>,
+    inside: Option<&'a MaskInclusion>,
     inlier_distance: f64,
     /// Judge the inliers on every this-many-th point.
     stride: usize,
@@ -208,6 +246,7 @@ impl<'a> Judge<'a> {
             real_masks,
             points,
             keypoints: None,
+            inside: None,
             inlier_distance,
             stride,
             voxel: RANKING_VOXEL,
@@ -217,6 +256,13 @@ impl<'a> Judge<'a> {
     /// The same judge with silhouettes meshed on a `voxel` grid (metres).
     pub fn with_voxel(mut self, voxel: f64) -> Judge<'a> {
         self.voxel = voxel;
+        self
+    }
+
+    /// The same judge also measuring how far the skin stands outside the masks, with the
+    /// frame's inside term (its skin samples and the masks' signed distances).
+    pub fn with_inside(mut self, inside: Option<&'a MaskInclusion>) -> Judge<'a> {
+        self.inside = inside;
         self
     }
 
@@ -304,6 +350,30 @@ impl<'a> Judge<'a> {
             .zip(&self.masks)
             .map(|(s, m)| m.as_ref().map(|m| iou(m, s)))
             .collect();
+        let uncovered = silhouettes
+            .iter()
+            .zip(&self.masks)
+            .map(|(s, m)| {
+                m.as_ref()
+                    .filter(|_| self.real_masks)
+                    .map(|m| uncovered_fraction(m, s))
+            })
+            .collect();
+        let protrusion = match self.inside {
+            Some(inside) if self.real_masks => inside
+                .protrusion(posed)
+                .into_iter()
+                .map(|per_segment| {
+                    per_segment
+                        .iter()
+                        .enumerate()
+                        .filter(|(_, d)| d.is_finite())
+                        .max_by(|a, b| a.1.total_cmp(b.1))
+                        .map(|(s, d)| (posed.model().segments()[s].name.clone(), *d))
+                })
+                .collect(),
+            _ => Vec::new(),
+        };
         let inliers = self.points.map(|cloud| {
             let judged: Vec<usize> = (0..cloud.len()).step_by(self.stride).collect();
             let near = judged
@@ -329,7 +399,26 @@ impl<'a> Judge<'a> {
             point_masks: !self.real_masks,
             inliers,
             keypoints,
+            uncovered,
+            protrusion,
         }
+    }
+}
+
+/// The share of `mask`'s pixels that `model` (a silhouette of the same size) leaves
+/// uncovered; 0 for an empty mask.
+pub fn uncovered_fraction(mask: &GrayImage, model: &GrayImage) -> f64 {
+    let (mut fg, mut missed) = (0usize, 0usize);
+    for (m, s) in mask.pixels().zip(model.pixels()) {
+        if m[0] >= 128 {
+            fg += 1;
+            missed += usize::from(s[0] < 128);
+        }
+    }
+    if fg == 0 {
+        0.0
+    } else {
+        missed as f64 / fg as f64
     }
 }
 
@@ -374,6 +463,18 @@ pub fn flags(agreement: &Agreement, names: &[String], options: &TrustOptions) ->
                 camera: camera.clone(),
                 iou,
                 needed: options.min_iou,
+            });
+        }
+    }
+    for (camera, worst) in names.iter().zip(&agreement.protrusion) {
+        if let Some((segment, px)) = worst
+            && *px > options.max_protrusion_px
+        {
+            out.push(Flag::LimbOutside {
+                segment: segment.clone(),
+                camera: camera.clone(),
+                px: *px,
+                allowed: options.max_protrusion_px,
             });
         }
     }
