@@ -54,6 +54,8 @@ fn main() -> anyhow::Result<()> {
                     point_masks: false,
                     inliers: Some(0.95),
                     keypoints: None,
+                    uncovered: vec![Some(0.02); 3],
+                    protrusion: Vec::new(),
                 },
                 residual_rms: BTreeMap::from([
                     ("points".into(), 0.05),
@@ -61,6 +63,7 @@ fn main() -> anyhow::Result<()> {
                 ]),
                 reinitialized: false,
                 flags: Vec::new(),
+                joint_views: vec![3; model.segments().len()],
             })
             .collect(),
         cameras,

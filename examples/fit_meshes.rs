@@ -6,7 +6,7 @@
 //! model's shape space allows on perfect data, against which capture figures are read.
 //!
 //! ```sh
-//! cargo run --release --example fit_meshes -- ../shared/data/rendered/cesiumman_walk_trinocular [--frames N] [--model quadruped|FILE] [--shape-prior S] [--result OUT/result.json]
+//! cargo run --release --example fit_meshes -- ../shared/data/rendered/cesiumman_walk_trinocular [--frames N] [--model quadruped|FILE] [--shape-prior S] [--result OUT/result.json] [--noise-mm S --outliers P [--cloud FILE.ply]]
 //! ```
 //!
 //! `--model` takes `human` (default), `quadruped` or a model file; `--shape-prior` sets
@@ -17,10 +17,18 @@
 //! the segment whose field is largest there), which shows where the shape space falls
 //! short; `--result` also writes the fit as a `result.json` (for `softcap evaluate`,
 //! `softcap model measure --shape`, or `examples/measure_meshes.rs`).
+//!
+//! `--noise-mm S` adds Gaussian noise of S mm to every sample and `--outliers P` replaces a
+//! share P of them by points drawn uniformly in the body's bounding box grown by 0.5 m:
+//! a scan as a depth sensor or a photogrammetry tool gives it. With `--frames 1` this is
+//! `softcap fit --shape` on that cloud (the same `reconstruct_sequence` on a one-frame
+//! scan); `--cloud FILE.ply` also writes the first frame's cloud, for `softcap fit`.
 
 use std::path::PathBuf;
 
-use rand::{SeedableRng, rngs::StdRng};
+use nalgebra::{Point3, Vector3};
+use rand::{Rng, SeedableRng, rngs::StdRng};
+use rand_distr::Distribution;
 use softcap::capture::Capture;
 use softcap::io::ply;
 use softcap::mesh::sample_triangles;
@@ -64,15 +72,46 @@ fn main() -> anyhow::Result<()> {
     let capture = Capture::open(&root)?;
     let names: Vec<String> = capture.frames().iter().take(limit).cloned().collect();
     let mut rng = StdRng::seed_from_u64(0);
+    let noise_m = flag("--noise-mm")
+        .map(|v| v.parse::<f64>())
+        .transpose()?
+        .unwrap_or(0.0)
+        * 1e-3;
+    let outliers = flag("--outliers")
+        .map(|v| v.parse::<f64>())
+        .transpose()?
+        .unwrap_or(0.0);
+    anyhow::ensure!(
+        noise_m >= 0.0 && (0.0..1.0).contains(&outliers),
+        "--noise-mm must be ≥ 0 and --outliers in [0, 1)"
+    );
+    let noise = rand_distr::Normal::new(0.0, noise_m)?;
     let mut frames = Vec::with_capacity(names.len());
-    for name in &names {
+    for (f, name) in names.iter().enumerate() {
         let path = root.join("gt/meshes").join(format!("{name}.ply"));
         let mesh = ply::read_mesh(&path)?;
+        let mut points = sample_triangles(&mesh, 4000, &mut rng);
+        let (lo, hi) = points.iter().fold(
+            (
+                Vector3::repeat(f64::INFINITY),
+                Vector3::repeat(f64::NEG_INFINITY),
+            ),
+            |(lo, hi), p| (lo.inf(&p.coords), hi.sup(&p.coords)),
+        );
+        let (lo, hi) = (lo.add_scalar(-0.5), hi.add_scalar(0.5));
+        for p in &mut points {
+            if rng.random::<f64>() < outliers {
+                *p = Point3::from(lo.zip_map(&hi, |a, b| rng.random_range(a..b)));
+            } else {
+                *p += Vector3::from_fn(|_, _| noise.sample(&mut rng));
+            }
+        }
+        if let (0, Some(out)) = (f, flag("--cloud")) {
+            ply::write_points(std::path::Path::new(out), &points)?;
+            println!("{out}: frame {name}'s cloud, {} points", points.len());
+        }
         frames.push(FrameObservations {
-            points: Some(PointCloud::new(
-                sample_triangles(&mesh, 4000, &mut rng),
-                &path.display().to_string(),
-            )?),
+            points: Some(PointCloud::new(points, &path.display().to_string())?),
             ..Default::default()
         });
     }

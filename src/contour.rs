@@ -9,6 +9,13 @@
 //! order, so that the result is deterministic. Pixel coordinates are OpenCV's: (column,
 //! row), integer at pixel centres.
 //!
+//! The silhouette's edge lies on the pixel edges between foreground and background, half a
+//! pixel beyond the outermost foreground pixel centres. With [`ContourOptions::subpixel`]
+//! (the default) each contour point is moved onto that edge: by half a pixel towards each
+//! of its background 4-neighbours (a pixel on a corner of the outline goes to its corner).
+//! Without it the outline sits half a pixel inside the silhouette and every width fitted to
+//! it comes out short by a pixel's worth (4 % of a forearm 25 px wide).
+//!
 //! Hand-written: it is a breadth-first fill and a neighbour test, which no image crate
 //! offers in this form (imageproc's contour tracing returns every border, holes
 //! included, and would still need the fill to tell them apart).
@@ -31,6 +38,9 @@ pub struct ContourOptions {
     /// Background samples: pixels at most this far (pixels) outside the silhouette,
     /// thinned like the contour. Default 6.
     pub background_band: u32,
+    /// Put contour points on the silhouette's edge (half a pixel beyond the outermost
+    /// foreground pixel centres) rather than at those centres. Default true.
+    pub subpixel: bool,
 }
 
 impl Default for ContourOptions {
@@ -38,6 +48,7 @@ impl Default for ContourOptions {
         ContourOptions {
             spacing: 4,
             background_band: 6,
+            subpixel: true,
         }
     }
 }
@@ -89,13 +100,25 @@ fn outside(mask: &GrayImage) -> Vec<bool> {
 
 /// Keeps the first pixel of each `spacing`-cell, in raster order.
 fn thin(pixels: Vec<(u32, u32)>, spacing: u32, w: u32) -> Vec<Point2<f64>> {
+    thin_shifted(
+        pixels
+            .into_iter()
+            .map(|p| (p, Point2::new(0.0, 0.0)))
+            .collect(),
+        spacing,
+        w,
+    )
+}
+
+/// [`thin`] of pixels carrying a sub-pixel shift each: the kept pixels, shifted.
+fn thin_shifted(pixels: Vec<((u32, u32), Point2<f64>)>, spacing: u32, w: u32) -> Vec<Point2<f64>> {
     let spacing = spacing.max(1);
     let cells_w = w.div_ceil(spacing);
     let mut taken = std::collections::HashSet::new();
     pixels
         .into_iter()
-        .filter(|&(x, y)| taken.insert((y / spacing) * cells_w + x / spacing))
-        .map(|(x, y)| Point2::new(x as f64, y as f64))
+        .filter(|&((x, y), _)| taken.insert((y / spacing) * cells_w + x / spacing))
+        .map(|((x, y), d)| Point2::new(x as f64 + d.x, y as f64 + d.y))
         .collect()
 }
 
@@ -120,12 +143,20 @@ pub fn outer_contour(mask: &GrayImage, options: &ContourOptions) -> Vec<Point2<f
                     || ny >= h as i64
                     || out[(ny as u32 * w + nx as u32) as usize]
             };
-            if touches(-1, 0) || touches(1, 0) || touches(0, -1) || touches(0, 1) {
-                pixels.push((x, y));
+            let (left, right, up, down) =
+                (touches(-1, 0), touches(1, 0), touches(0, -1), touches(0, 1));
+            if left || right || up || down {
+                let shift = if options.subpixel {
+                    let half = |neg: bool, pos: bool| 0.5 * (f64::from(pos) - f64::from(neg));
+                    Point2::new(half(left, right), half(up, down))
+                } else {
+                    Point2::new(0.0, 0.0)
+                };
+                pixels.push(((x, y), shift));
             }
         }
     }
-    thin(pixels, options.spacing, w)
+    thin_shifted(pixels, options.spacing, w)
 }
 
 /// Background pixels within `background_band` pixels (Chebyshev distance) of the
@@ -273,6 +304,40 @@ mod tests {
     }
 
     #[test]
+    fn subpixel_contour_lies_on_the_edge_not_inside_it() {
+        // A disc rasterised at pixel centres: its edge is the circle of radius 15.5 about
+        // (32, 32). Pixel-centre contour points lie about half a pixel inside it; shifted
+        // ones on it, on average.
+        let disc = GrayImage::from_fn(64, 64, |x, y| {
+            let r2 = (x as f64 - 32.0).powi(2) + (y as f64 - 32.0).powi(2);
+            Luma([if r2 <= 15.5f64.powi(2) { 255 } else { 0 }])
+        });
+        let mean_radius = |subpixel: bool| {
+            let c = outer_contour(
+                &disc,
+                &ContourOptions {
+                    spacing: 1,
+                    subpixel,
+                    ..Default::default()
+                },
+            );
+            c.iter()
+                .map(|p| ((p.x - 32.0).powi(2) + (p.y - 32.0).powi(2)).sqrt())
+                .sum::<f64>()
+                / c.len() as f64
+        };
+        let (centres, edge) = (mean_radius(false), mean_radius(true));
+        assert!(
+            centres < 15.5 - 0.3,
+            "pixel centres at mean radius {centres}"
+        );
+        assert!(
+            (edge - 15.5).abs() < 0.2,
+            "shifted points at mean radius {edge}"
+        );
+    }
+
+    #[test]
     fn model_outside_mask_finds_only_what_sticks_out_beyond_the_margin() {
         // The mask: a square 20..40; the model: the same square plus an arm 40..60 in x.
         let square = |x: u32, y: u32| (20..40).contains(&x) && (20..40).contains(&y);
@@ -300,6 +365,7 @@ mod tests {
             &ContourOptions {
                 spacing: 1,
                 background_band: 3,
+                ..Default::default()
             },
         );
         for p in &b {

@@ -91,7 +91,10 @@ pub const MIN_STEP: f64 = 1e-4;
 /// the seated operator*, WADC-TR-55-159, as tabulated by Winter, *Biomechanics and
 /// Motor Control of Human Movement* (4th ed., 2009), Table 4.1. A segment takes the
 /// first entry whose key its name contains (lower case, without a side prefix `l_`,
-/// `r_`, `left_`, `right_`); other segments take [`DEFAULT_DENSITY`].
+/// `r_`, `left_`, `right_`); other segments take [`DEFAULT_DENSITY`]. Dempster measured
+/// eight cadavers of elderly men: these are population averages, good to a few percent
+/// for an adult, not a person's own (a lean athlete's trunk is denser); give the body's
+/// mass (`--mass`) so that at least the total is right.
 pub const SEGMENT_DENSITIES: &[(&str, f64)] = &[
     ("hand", 1.16),
     ("forearm", 1.13),

@@ -156,9 +156,11 @@ fn shape_is_recovered_by_a_multi_pose_fit() {
         let name = &layout.names()[layout.pose_len() + g];
         let error = result.params[g] - 1.0;
         assert!(error.abs() < 0.1, "{name}: {error:+.3} from 10 % off");
-        // The hand is 2–3 cm thick: noise biases the `F − L` estimate of its width by
-        // more than its statistical spread (−1.4 % at 2 mm noise), so it gets 3 %.
-        if name == "hand.width" {
+        // The hand is 2–3 cm thick and the forearm 6–8 cm wide: noise biases the
+        // `F − L` estimate of their widths by more than its statistical spread (hand
+        // −1.7 %, forearm −1.3 % at 2 mm noise, 5 of their standard deviations), so they
+        // get 3 %.
+        if name == "hand.width" || name == "forearm.width" {
             assert!(error.abs() < 0.03, "{name}: {:+.2} %", error * 100.0);
         } else if *sd < 0.003 {
             determined += 1;

@@ -17,7 +17,7 @@ fn load_err(name: &str) -> (String, ModelErrorKind, Option<usize>) {
     let err = Model::from_toml_file(&bad(name)).expect_err(name);
     let message = err.to_string();
     assert!(message.contains(name), "message names the file: {message}");
-    (message, err.kind, err.line)
+    (message, *err.kind, err.line)
 }
 
 #[test]

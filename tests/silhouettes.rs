@@ -12,7 +12,7 @@ use softcap::fit::{FitOptions, Frame, SequenceLayout, fit};
 use softcap::mesh::{self, MeshOptions};
 use softcap::model::Model;
 use softcap::observation::{ObservationSet, PointCloud, RaySet};
-use softcap::pose::Pose;
+use softcap::pose::{Pose, ShapeKind};
 use softcap::render;
 use softcap::synthetic::{front_pair_observation, sample_surface};
 
@@ -81,6 +81,7 @@ fn scene() -> Scene {
 }
 
 struct Outcome {
+    /// Median over the shape groups of the width coefficient's error, %.
     width_error_pct: f64,
     surface_error_mm: f64,
     mean_iou: f64,
@@ -105,10 +106,14 @@ fn fit_shape(scene: &Scene, with_silhouettes: bool) -> Outcome {
     let result = fit(model, &frames, &init, &free, &FitOptions::field_only());
     let (pose, shape) = Pose::from_params(layout, &seq.frame_params(&result.params, 0));
     let widths: Vec<f64> = (0..model.shape_groups().len())
-        .map(|g| shape.coefficients[2 * g + 1])
+        .filter_map(|g| layout.shape_index(g, ShapeKind::Width))
+        .map(|i| shape.coefficients[i - layout.pose_len()])
         .collect();
-    let width_error_pct =
-        widths.iter().map(|w| (w - 1.0).abs()).sum::<f64>() / widths.len() as f64 * 100.0;
+    // The median over the shape groups: the feet, at the bottom edge of the pair's
+    // views, are barely seen by either fit and one of them can run to a bound.
+    let mut errors: Vec<f64> = widths.iter().map(|w| (w - 1.0).abs()).collect();
+    errors.sort_by(f64::total_cmp);
+    let width_error_pct = errors[errors.len() / 2] * 100.0;
     // Surface error, symmetric: true skin points to the fitted skin and fitted skin points
     // to the true skin (an inflated limb shows only in the second).
     let truth_posed = PosedModel::new(model, &scene.truth, &model.neutral_shape());
@@ -145,7 +150,7 @@ fn silhouettes_correct_the_shape_stereo_alone_gets_wrong() {
     let stereo = fit_shape(&scene, false);
     let both = fit_shape(&scene, true);
     println!(
-        "stereo alone: width error {:.1} %, surface error {:.1} mm, IoU {:.3}; with silhouettes: {:.1} %, {:.1} mm, IoU {:.3}",
+        "stereo alone: median width error {:.1} %, surface error {:.1} mm, IoU {:.3}; with silhouettes: {:.1} %, {:.1} mm, IoU {:.3}",
         stereo.width_error_pct,
         stereo.surface_error_mm,
         stereo.mean_iou,

@@ -1,7 +1,7 @@
 //! `softcap capture`: shape and motion from a capture folder — arguments to
 //! [`CaptureOptions`], [`reconstruct`], then the files.
 
-use std::path::PathBuf;
+use std::path::{Path, PathBuf};
 use std::sync::atomic::{AtomicU8, Ordering};
 use std::sync::{Arc, Mutex};
 use std::time::Instant;
@@ -333,7 +333,11 @@ fn prepare_output(args: &CaptureArgs) -> anyhow::Result<()> {
         .filter(|f| out.join(f).exists())
         .collect();
     if args.resume {
-        // The folder's outputs are the interrupted run's own.
+        // The folder's outputs are the interrupted run's own; a file it was writing when
+        // it was killed (`result.json.<pid>.tmp`) is left over and goes.
+        if !args.check {
+            remove_stale_temporaries(out)?;
+        }
         return Ok(());
     }
     if !earlier.is_empty() {
@@ -363,6 +367,33 @@ fn prepare_output(args: &CaptureArgs) -> anyhow::Result<()> {
     // Made now, so an output folder that cannot be written is found before the work.
     std::fs::create_dir_all(out)
         .with_context(|| format!("-o {}: cannot create the output folder", out.display()))?;
+    Ok(())
+}
+
+/// Removes the temporaries (`NAME.<pid>.tmp`, [`softcap::io::write_atomic`]) that a killed
+/// run left beside the files it rewrites while it works (`OWNED` names them).
+fn remove_stale_temporaries(out: &Path) -> anyhow::Result<()> {
+    let Ok(entries) = std::fs::read_dir(out) else {
+        return Ok(());
+    };
+    for entry in entries.flatten() {
+        let name = entry.file_name();
+        let Some(name) = name.to_str() else { continue };
+        let stale = name
+            .strip_suffix(".tmp")
+            .and_then(|rest| rest.rsplit_once('.'))
+            .is_some_and(|(base, pid)| {
+                !pid.is_empty() && pid.bytes().all(|b| b.is_ascii_digit()) && OWNED.contains(&base)
+            });
+        if stale && entry.path().is_file() {
+            std::fs::remove_file(entry.path()).with_context(|| {
+                format!(
+                    "removing {}, left by the interrupted run",
+                    entry.path().display()
+                )
+            })?;
+        }
+    }
     Ok(())
 }
 

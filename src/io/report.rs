@@ -223,6 +223,7 @@ pub fn report_html(
     }
 
     shape_section(&mut html, model, result);
+    inferred_section(&mut html, result);
     measurements_section(&mut html, result);
     flagged_section(&mut html, result);
     thumbnail_section(&mut html, result, thumbnails)?;
@@ -801,6 +802,48 @@ fn shape_section(html: &mut String, model: &Model, result: &ResultFile) {
 }
 
 /// The flagged frames with their reasons.
+/// The joints no two views saw, per joint: in how many frames, and which (result.json
+/// `inferred`): where the fit is the priors' and the neighbouring frames', not the
+/// evidence's.
+fn inferred_section(html: &mut String, result: &ResultFile) {
+    let mut by_joint: std::collections::BTreeMap<&str, Vec<&str>> = Default::default();
+    for f in &result.frames {
+        for j in &f.inferred {
+            by_joint
+                .entry(j.as_str())
+                .or_default()
+                .push(f.name.as_str());
+        }
+    }
+    html.push_str("<h2>Observed and inferred joints</h2>\n");
+    if by_joint.is_empty() {
+        html.push_str(
+            "<p>Every joint was seen by at least two views in every frame (silhouette, keypoints or stereo points).</p>\n",
+        );
+        return;
+    }
+    html.push_str(
+        "<p>A joint is <em>inferred</em> in a frame when fewer than two views see it (no silhouette rays graze its segments, no keypoints of it, no stereo points on it): its position there comes from the priors and the neighbouring frames.</p>\n<table id=\"inferred\">\n<tr><th>joint</th><th>frames inferred</th><th>which</th></tr>\n",
+    );
+    for (joint, frames) in &by_joint {
+        let listed: Vec<&str> = frames.iter().take(12).copied().collect();
+        let more = if frames.len() > listed.len() {
+            ", …"
+        } else {
+            ""
+        };
+        let _ = writeln!(
+            html,
+            "<tr><td>{}</td><td class=\"num\">{} of {}</td><td>{}{more}</td></tr>",
+            escape(joint),
+            frames.len(),
+            result.frames.len(),
+            escape(&listed.join(", "))
+        );
+    }
+    html.push_str("</table>\n");
+}
+
 /// The fitted body's measurements (result.json `measurements`): circumferences at the
 /// model's levels, then every segment's length, volume, mass and centre of mass.
 fn measurements_section(html: &mut String, result: &ResultFile) {

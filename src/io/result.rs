@@ -15,7 +15,8 @@
 //!     "points": 11872, "points_from": "stereo", "rays": [310, 305, 298],
 //!     "iou": [0.91, 0.90, 0.92], "iou_from": "masks", "inliers": 0.83,
 //!     "residual_rms": { "points": 0.08, "silhouette": 0.11 }, "iterations": 12,
-//!     "trusted": false, "flags": [ { "kind": "silhouette_mismatch", "camera": "02", "iou": 0.55, "needed": 0.6 } ]
+//!     "trusted": false, "flags": [ { "kind": "silhouette_mismatch", "camera": "02", "iou": 0.55, "needed": 0.6 } ],
+//!     "views_per_joint": { "pelvis": 3, "l_hand": 1, … }, "inferred": ["l_hand"]
 //!   }, … ],
 //!   "initialization": { "frame": "000000", "clicks": null, "score": 0.82, "hypotheses": [ … ] },
 //!   "sequence_flags": [ … ], "notes": [ … ],
@@ -153,6 +154,14 @@ pub struct ResultFrame {
     pub reinitialized: bool,
     pub trusted: bool,
     pub flags: Vec<Flag>,
+    /// Per joint, how many views saw it (silhouette rays grazing its segment or its
+    /// parent's, keypoints of it, stereo points on those segments counting as two).
+    #[serde(default)]
+    pub views_per_joint: BTreeMap<String, usize>,
+    /// The joints fewer than two views saw: inferred (from the priors and the
+    /// neighbouring frames), not measured, in this frame.
+    #[serde(default)]
+    pub inferred: Vec<String>,
 }
 
 #[derive(Debug, Clone, Serialize, Deserialize)]
@@ -191,6 +200,17 @@ impl ResultFile {
                 reinitialized: f.reinitialized,
                 trusted: f.trusted(),
                 flags: f.flags.clone(),
+                views_per_joint: model
+                    .skeleton()
+                    .joints()
+                    .iter()
+                    .zip(&f.joint_views)
+                    .map(|(j, v)| (j.name.clone(), *v))
+                    .collect(),
+                inferred: f
+                    .inferred_joints()
+                    .map(|j| model.skeleton().joints()[j].name.clone())
+                    .collect(),
             })
             .collect();
         ResultFile {
@@ -276,6 +296,8 @@ impl ResultFile {
                     reinitialized: false,
                     trusted: false,
                     flags: vec![Flag::Unfinished],
+                    views_per_joint: BTreeMap::new(),
+                    inferred: Vec::new(),
                 })
                 .collect(),
             initialization: ResultInit {

@@ -60,7 +60,8 @@ use crate::skeleton::{Axis, Dof, Joint, Skeleton, rest_rotation_from_degrees};
 pub struct ModelError {
     pub path: PathBuf,
     pub line: Option<usize>,
-    pub kind: ModelErrorKind,
+    /// Boxed so that a `Result` carrying the error stays small.
+    pub kind: Box<ModelErrorKind>,
 }
 
 /// What is wrong with a model file.
@@ -291,7 +292,7 @@ impl Ctx<'_> {
         Err(ModelError {
             path: self.path.to_path_buf(),
             line: span.map(|s| self.line(s.start)),
-            kind,
+            kind: Box::new(kind),
         })
     }
     fn finite(
@@ -314,7 +315,7 @@ impl Model {
         let text = std::fs::read_to_string(path).map_err(|e| ModelError {
             path: path.to_path_buf(),
             line: None,
-            kind: ModelErrorKind::Read(e),
+            kind: Box::new(ModelErrorKind::Read(e)),
         })?;
         Model::from_toml_str(&text, path)
     }

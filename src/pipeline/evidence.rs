@@ -555,6 +555,7 @@ impl<'c> CaptureEvidence<'c> {
         let options = ContourOptions {
             spacing: self.options.background_spacing.max(1),
             background_band: self.options.background_band,
+            ..ContourOptions::default()
         };
         let calib = self.capture.calibration();
         calib

@@ -352,12 +352,28 @@ pub struct FrameResult {
     pub reinitialized: bool,
     /// Why the frame is not trusted; empty when it is.
     pub flags: Vec<Flag>,
+    /// Per joint, how many views see it ([`quality::joint_views`]): a joint seen by fewer
+    /// than [`OBSERVED_VIEWS`] is *inferred* — placed by the priors and the neighbouring
+    /// frames, not by this frame's evidence.
+    pub joint_views: Vec<usize>,
 }
+
+/// Views that must see a joint for it to count as observed.
+pub const OBSERVED_VIEWS: usize = 2;
 
 impl FrameResult {
     /// Whether no flag applies.
     pub fn trusted(&self) -> bool {
         self.flags.is_empty()
+    }
+
+    /// The joints (indices) no two views saw in this frame.
+    pub fn inferred_joints(&self) -> impl Iterator<Item = usize> + '_ {
+        self.joint_views
+            .iter()
+            .enumerate()
+            .filter(|(_, v)| **v < OBSERVED_VIEWS)
+            .map(|(j, _)| j)
     }
 }
 
@@ -774,8 +790,13 @@ pub fn reconstruct_sequence(
             .iter()
             .map(|s| s.rays().len())
             .collect();
+        let stereo = matches!(
+            w.evidence.source,
+            PointSource::Stereo | PointSource::StereoSubject
+        );
         frames.push(FrameResult {
             name: names[i].clone(),
+            joint_views: quality::joint_views(&posed, &w.evidence.observations, stereo),
             residual_rms: residual_rms(&posed, &w.evidence.observations),
             pose: w.pose,
             source: w.evidence.source,
@@ -795,6 +816,17 @@ pub fn reconstruct_sequence(
     }
     timings.scoring_s += t.elapsed().as_secs_f64();
     timings.total_s = start_time.elapsed().as_secs_f64();
+    let never: Vec<&str> = (0..model.segments().len())
+        .filter(|&j| frames.iter().all(|f| f.joint_views[j] < OBSERVED_VIEWS))
+        .map(|j| model.skeleton().joints()[j].name.as_str())
+        .collect();
+    let mut notes = Vec::new();
+    if !never.is_empty() {
+        notes.push(format!(
+            "no two views saw {} in any frame: their positions are inferred (priors and neighbouring frames), not measured",
+            never.join(", ")
+        ));
+    }
     Ok(Reconstruction {
         model: model.name.clone(),
         shape,
@@ -802,7 +834,7 @@ pub fn reconstruct_sequence(
         cameras,
         initialization: init_report,
         sequence_flags,
-        notes: Vec::new(),
+        notes,
         timings,
         global_iterations,
     })

@@ -422,6 +422,87 @@ pub fn uncovered_fraction(mask: &GrayImage, model: &GrayImage) -> f64 {
     }
 }
 
+/// A silhouette ray grazes a segment when its peak lies on that segment with
+/// `|F(x*) − L|` below this.
+const GRAZING: f64 = 0.15;
+/// Rays of one view that must graze a segment for the view to see its outline.
+const MIN_GRAZING_RAYS: usize = 3;
+/// Stereo points within [`ON_SKIN`] of a segment's skin (field residual) that show the
+/// segment to the stereo pair.
+const MIN_SEGMENT_POINTS: usize = 10;
+const ON_SKIN: f64 = 0.1;
+
+/// How many views see each joint of `posed` in a frame's `observations` (docs/method.md
+/// §5, "Observed and inferred joints"): a joint is seen by a view when the view's
+/// silhouette rays graze its segment or its parent's (at least [`MIN_GRAZING_RAYS`]), or
+/// the view has a keypoint of it; stereo points on either segment (at least
+/// [`MIN_SEGMENT_POINTS`]) count as the two views of a stereo pair. Points of a visual
+/// hull are not the skin and show no segment. Indexed by joint.
+pub fn joint_views(
+    posed: &PosedModel,
+    observations: &crate::observation::FrameObservations,
+    stereo: bool,
+) -> Vec<usize> {
+    let model = posed.model();
+    let n = model.segments().len();
+    // Per view (set), which segments its rays graze.
+    let mut seen: Vec<Vec<bool>> = observations
+        .silhouettes
+        .par_iter()
+        .map(|set| {
+            let mut count = vec![0usize; n];
+            for ray in set.rays() {
+                let peak = ray.peak(posed);
+                if let Some(s) = peak.segment
+                    && (peak.value - crate::primitive::LEVEL).abs() < GRAZING
+                {
+                    count[s] += 1;
+                }
+            }
+            count.iter().map(|&c| c >= MIN_GRAZING_RAYS).collect()
+        })
+        .collect();
+    let mut stereo_segments = vec![false; n];
+    if stereo && let Some(cloud) = &observations.points {
+        let mut count = vec![0usize; n];
+        for p in cloud.points() {
+            let f = posed.field(p);
+            if let Some(s) = f.segment
+                && f.residual().abs() < ON_SKIN
+            {
+                count[s] += 1;
+            }
+        }
+        for (s, c) in count.iter().enumerate() {
+            stereo_segments[s] = *c >= MIN_SEGMENT_POINTS;
+        }
+    }
+    let keypoint_views = observations.keypoints.as_ref().map(|k| {
+        let mut by_joint: Vec<std::collections::BTreeSet<usize>> = vec![Default::default(); n];
+        for kp in k.keypoints().iter().filter(|kp| kp.weight > 0.0) {
+            by_joint[kp.joint].insert(kp.camera);
+        }
+        by_joint
+    });
+    let joints = model.skeleton().joints();
+    (0..n)
+        .map(|j| {
+            let own = |s: usize| std::iter::once(s).chain(joints[s].parent);
+            let silhouettes = seen
+                .iter_mut()
+                .filter(|view| own(j).any(|s| view[s]))
+                .count();
+            let by_keypoints = keypoint_views.as_ref().map_or(0, |k| k[j].len());
+            let by_stereo = if own(j).any(|s| stereo_segments[s]) {
+                2
+            } else {
+                0
+            };
+            silhouettes.max(by_keypoints).max(by_stereo)
+        })
+        .collect()
+}
+
 /// A view's mask made from 3-D points: each projected point marks a disk of
 /// [`POINT_MASK_RADIUS`] pixels.
 pub fn point_mask(camera: &Camera, width: u32, height: u32, points: &[Point3<f64>]) -> GrayImage {

@@ -266,6 +266,8 @@ mod tests {
                     point_masks: false,
                     inliers: Some(2.0 / 3.0),
                     keypoints: Some(0.125),
+                    uncovered: vec![Some(0.03), None],
+                    protrusion: vec![Some(("l_hand".into(), 2.5)), None],
                 }),
                 reinitialized: true,
                 failure: Some(FailureState::from(&f)),
