@@ -5,6 +5,10 @@
 //! library; users extending the model (a new observation type, a new primitive) can run
 //! it on their own code.
 
+use crate::field::PosedModel;
+use crate::model::Model;
+use crate::observation::{ObservationSet, Scratch};
+
 /// The outcome of comparing an analytic Jacobian with central differences.
 #[derive(Debug, Clone, PartialEq)]
 pub struct JacobianCheck {
@@ -61,4 +65,38 @@ pub fn compare_jacobians(analytic: &[f64], numeric: &[f64], cols: usize) -> Jaco
         }
     }
     out
+}
+
+/// Checks the rows `rows` of an observation set: its linearization at the model state
+/// `params` (root, angles and shape, [`crate::pose::ParamLayout`] order) against central
+/// differences of its values with step `h`. Returns the comparison and the largest
+/// difference between a linearization's value and the set's value (both should be the
+/// same number).
+pub fn check_observation_set(
+    set: &dyn ObservationSet,
+    model: &Model,
+    params: &[f64],
+    rows: &[usize],
+    h: f64,
+) -> (JacobianCheck, f64) {
+    let posed = PosedModel::from_params(model, params);
+    let cols = params.len();
+    let mut scratch = Scratch::default();
+    let mut analytic = vec![0.0; rows.len() * cols];
+    let mut numeric = vec![0.0; rows.len() * cols];
+    let mut value_error = 0.0f64;
+    for (row, &i) in rows.iter().enumerate() {
+        let lin = set.linearize(&posed, i, &mut scratch);
+        value_error = value_error.max((lin.value - set.value(&posed, i)).abs());
+        for (c, d) in lin.columns.iter().zip(lin.derivatives) {
+            analytic[row * cols + c] += d;
+        }
+        let d = central_difference(
+            |q| set.value(&PosedModel::from_params(model, q), i),
+            params,
+            h,
+        );
+        numeric[row * cols..(row + 1) * cols].copy_from_slice(&d);
+    }
+    (compare_jacobians(&analytic, &numeric, cols), value_error)
 }

@@ -299,3 +299,47 @@ fn silhouettes_keep_the_elbow_from_sliding() {
     let last = |e: &[f64]| e[e.len() - 1];
     assert!(last(&with) * 3.0 < last(&alone), "{alone:?} vs {with:?}");
 }
+
+/// Which joints a frame observed (`quality::joint_views`, result.json `inferred`): a ring
+/// of four views sees every joint; one view alone observes none (each joint needs two);
+/// stereo points on a segment count as their pair's two views, visual-hull points as none.
+#[test]
+fn joints_are_observed_where_two_views_see_them() {
+    use softcap::observation::FrameObservations;
+    use softcap::pipeline::quality::joint_views;
+    let scene = scene();
+    let model = &scene.model;
+    let posed = PosedModel::new(model, &scene.truth, &model.neutral_shape());
+    let rays = contour_rays(&scene.cameras, &scene.masks);
+    let name = |j: usize| model.skeleton().joints()[j].name.clone();
+    let ring = FrameObservations {
+        silhouettes: rays.clone(),
+        ..Default::default()
+    };
+    let views = joint_views(&posed, &ring, false);
+    for (j, v) in views.iter().enumerate() {
+        assert!(*v >= 2, "{}: {v} views of the ring see it", name(j));
+    }
+    let one = FrameObservations {
+        silhouettes: rays[..1].to_vec(),
+        ..Default::default()
+    };
+    assert!(joint_views(&posed, &one, false).iter().all(|&v| v <= 1));
+    let with_points = FrameObservations {
+        points: Some(scene.stereo.clone()),
+        silhouettes: rays[..1].to_vec(),
+        ..Default::default()
+    };
+    let chest = model
+        .skeleton()
+        .joints()
+        .iter()
+        .position(|j| j.name == "chest")
+        .unwrap();
+    assert!(joint_views(&posed, &with_points, true)[chest] >= 2);
+    assert!(
+        joint_views(&posed, &with_points, false)
+            .iter()
+            .all(|&v| v <= 1)
+    );
+}

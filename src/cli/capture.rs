@@ -91,6 +91,9 @@ pub struct CaptureArgs {
     /// Eq. 6 weight λ of the 2-D keypoints (a detector's, or init.json's clicks), in (0, 1].
     #[arg(long, default_value_t = 1.0)]
     lambda_keypoints: f64,
+    /// Weight λ of the skin samples that must project inside every mask, in (0, 1].
+    #[arg(long, default_value_t = softcap::pipeline::evidence::INSIDE_LAMBDA)]
+    lambda_inside: f64,
     /// Stiffness of the global fit's constant-angular-speed prior, relative to the data.
     #[arg(long)]
     smoothness: Option<f64>,
@@ -231,6 +234,7 @@ fn options(args: &CaptureArgs, capture: &Capture, model: &Model) -> anyhow::Resu
     ev.lambdas.points = lambda("lambda-points", args.lambda_points)?;
     ev.lambdas.silhouettes = lambda("lambda-silhouettes", args.lambda_silhouettes)?;
     ev.lambdas.keypoints = lambda("lambda-keypoints", args.lambda_keypoints)?;
+    ev.lambdas.inside = lambda("lambda-inside", args.lambda_inside)?;
     if args.no_keypoints {
         options.keypoints = None;
     }
@@ -546,6 +550,7 @@ fn run_record(args: &CaptureArgs, fps: f64) -> serde_json::Value {
             "lambda_points": args.lambda_points,
             "lambda_silhouettes": args.lambda_silhouettes,
             "lambda_keypoints": args.lambda_keypoints,
+            "lambda_inside": args.lambda_inside,
             "no_keypoints": args.no_keypoints,
             "smoothness": args.smoothness,
             "shape_prior": args.shape_prior,

@@ -801,7 +801,6 @@ fn shape_section(html: &mut String, model: &Model, result: &ResultFile) {
     html.push_str("</table>\n");
 }
 
-/// The flagged frames with their reasons.
 /// The joints no two views saw, per joint: in how many frames, and which (result.json
 /// `inferred`): where the fit is the priors' and the neighbouring frames', not the
 /// evidence's.
@@ -898,6 +897,7 @@ fn measurements_section(html: &mut String, result: &ResultFile) {
     html.push_str("</table>\n");
 }
 
+/// The flagged frames with their reasons.
 fn flagged_section(html: &mut String, result: &ResultFile) {
     html.push_str("<h2>Flagged frames</h2>\n");
     let flagged: Vec<_> = result
@@ -1191,6 +1191,22 @@ mod tests {
             residuals[..residuals.find("</svg>").unwrap()].contains(&band),
             "no {band}"
         );
+    }
+
+    #[test]
+    fn inferred_joints_are_listed_with_their_frames() {
+        let mut r = result();
+        let html = report_html(&Model::human(), &r, &[]).unwrap();
+        assert!(html.contains("Every joint was seen by at least two views"));
+        r.frames[0].inferred = vec!["l_hand".into()];
+        r.frames[2].inferred = vec!["l_hand".into(), "l_forearm".into()];
+        let html = report_html(&Model::human(), &r, &[]).unwrap();
+        let table = &html[html.find("<table id=\"inferred\"").unwrap()..];
+        let table = &table[..table.find("</table>").unwrap()];
+        assert!(
+            table.contains("<td>l_hand</td><td class=\"num\">2 of 3</td><td>000000, 000002</td>")
+        );
+        assert!(table.contains("<td>l_forearm</td><td class=\"num\">1 of 3</td><td>000002</td>"));
     }
 
     #[test]

@@ -307,7 +307,7 @@ impl ObservationSet for MaskInclusion {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::check::{central_difference, compare_jacobians};
+    use crate::check::check_observation_set;
     use crate::synthetic::{random_pose, ring_cameras};
     use rand::{Rng, SeedableRng, rngs::StdRng};
 
@@ -385,28 +385,11 @@ mod tests {
         for c in &mut params[n..] {
             *c = rng.random_range(0.9..1.15);
         }
-        let posed = PosedModel::from_params(&model, &params);
-        let cols = model.layout().len();
-        let mut scratch = Scratch::default();
         let picked: Vec<usize> = (0..set.len()).step_by(23).collect();
-        let mut analytic = vec![0.0; picked.len() * cols];
-        let mut numeric = vec![0.0; picked.len() * cols];
-        for (row, &i) in picked.iter().enumerate() {
-            let lin = set.linearize(&posed, i, &mut scratch);
-            assert!((lin.value - set.value(&posed, i)).abs() < 1e-9);
-            for (c, d) in lin.columns.iter().zip(lin.derivatives) {
-                analytic[row * cols + c] += d;
-            }
-            let d = central_difference(
-                |q| set.value(&PosedModel::from_params(&model, q), i),
-                &params,
-                1e-7,
-            );
-            numeric[row * cols..(row + 1) * cols].copy_from_slice(&d);
-        }
         // The bilinear distance is smooth within a pixel cell, so central differences of
-        // 1e-7 rarely straddle a cell edge; compare element by element.
-        let check = compare_jacobians(&analytic, &numeric, cols);
+        // 1e-7 rarely straddle a cell edge; compared element by element.
+        let (check, value_error) = check_observation_set(&set, &model, &params, &picked, 1e-7);
+        assert!(value_error < 1e-9, "{value_error}");
         assert!(check.max_relative_error < 1e-5, "{check:?}");
     }
 }

@@ -160,7 +160,7 @@ impl ObservationSet for Keypoints {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::check::{central_difference, compare_jacobians};
+    use crate::check::check_observation_set;
     use crate::synthetic::{random_pose, ring_cameras};
     use rand::{SeedableRng, rngs::StdRng};
 
@@ -186,25 +186,9 @@ mod tests {
             })
             .collect();
         let set = Keypoints::new(cameras, keypoints, &model, "test").unwrap();
-        let posed = PosedModel::from_params(&model, &params);
-        let cols = model.layout().len();
-        let mut scratch = Scratch::default();
-        let mut analytic = vec![0.0; set.len() * cols];
-        let mut numeric = vec![0.0; set.len() * cols];
-        for i in 0..set.len() {
-            let lin = set.linearize(&posed, i, &mut scratch);
-            assert!((lin.value - set.value(&posed, i)).abs() < 1e-9);
-            for (c, d) in lin.columns.iter().zip(lin.derivatives) {
-                analytic[i * cols + c] += d;
-            }
-            let d = central_difference(
-                |q| set.value(&PosedModel::from_params(&model, q), i),
-                &params,
-                1e-6,
-            );
-            numeric[i * cols..(i + 1) * cols].copy_from_slice(&d);
-        }
-        let check = compare_jacobians(&analytic, &numeric, cols);
+        let rows: Vec<usize> = (0..set.len()).collect();
+        let (check, value_error) = check_observation_set(&set, &model, &params, &rows, 1e-6);
+        assert!(value_error < 1e-9, "{value_error}");
         assert!(check.max_relative_error < 1e-6, "{check:?}");
     }
 }

@@ -79,13 +79,21 @@ pub struct Lambdas {
     pub free_space: f64,
     /// Background rays near the masks' silhouettes. Default 1.
     pub background: f64,
-    /// The skin inside the masks ([`crate::observation::MaskInclusion`]). Default 1.
-    #[serde(default = "one")]
+    /// The skin inside the masks ([`crate::observation::MaskInclusion`]). Default
+    /// [`INSIDE_LAMBDA`].
+    #[serde(default = "inside_lambda")]
     pub inside: f64,
 }
 
-fn one() -> f64 {
-    1.0
+/// The default weight of the skin inside the masks (`capture --lambda-inside`). Lower, the
+/// skin of a body the model cannot follow exactly (a box-like mannequin) shrinks less
+/// inside the silhouettes, but a limb outside them is pushed back less firmly: at 0.3
+/// RiggedFigure's held-out IoU rose by 0.03 and CesiumMan-turned-30° lost an arm
+/// (BENCHMARKS.md, "The captures, before and after").
+pub const INSIDE_LAMBDA: f64 = 1.0;
+
+fn inside_lambda() -> f64 {
+    INSIDE_LAMBDA
 }
 
 impl Default for Lambdas {
@@ -96,7 +104,7 @@ impl Default for Lambdas {
             keypoints: 1.0,
             free_space: 1.0,
             background: 1.0,
-            inside: 1.0,
+            inside: INSIDE_LAMBDA,
         }
     }
 }

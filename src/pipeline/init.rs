@@ -958,6 +958,60 @@ fn place(
     Some(pose)
 }
 
+/// Radius (metres) and neighbour count of [`surface_points`].
+const SURFACE_RADIUS: f64 = 0.05;
+const SURFACE_NEIGHBOURS: usize = 3;
+
+/// The points that lie on a surface: those with at least [`SURFACE_NEIGHBOURS`] others
+/// within [`SURFACE_RADIUS`]. A scan's or a stereo cloud's skin points have tens there;
+/// outliers scattered through the volume around the body (a sensor's flying pixels, wrong
+/// matches) have none, and would otherwise stretch the body's measured height. All the
+/// points when fewer than half would be kept (a cloud too sparse for the test).
+fn surface_points(points: &[Point3<f64>]) -> Vec<Point3<f64>> {
+    use std::collections::HashMap;
+    let cell = |p: &Point3<f64>| {
+        let c = p.coords / SURFACE_RADIUS;
+        (c.x.floor() as i64, c.y.floor() as i64, c.z.floor() as i64)
+    };
+    let mut cells: HashMap<(i64, i64, i64), Vec<usize>> = HashMap::new();
+    for (i, p) in points.iter().enumerate() {
+        cells.entry(cell(p)).or_default().push(i);
+    }
+    let kept: Vec<Point3<f64>> = points
+        .iter()
+        .enumerate()
+        .filter(|&(i, p)| {
+            let c = cell(p);
+            let mut n = 0;
+            for dx in -1..=1 {
+                for dy in -1..=1 {
+                    for dz in -1..=1 {
+                        for &j in cells
+                            .get(&(c.0 + dx, c.1 + dy, c.2 + dz))
+                            .into_iter()
+                            .flatten()
+                        {
+                            if j != i && (points[j] - p).norm() <= SURFACE_RADIUS {
+                                n += 1;
+                                if n >= SURFACE_NEIGHBOURS {
+                                    return true;
+                                }
+                            }
+                        }
+                    }
+                }
+            }
+            false
+        })
+        .map(|(_, p)| *p)
+        .collect();
+    if kept.len() * 2 < points.len() {
+        points.to_vec()
+    } else {
+        kept
+    }
+}
+
 /// Fraction of stereo points ignored at each end of their heights (stray matches).
 const STEREO_TRIM: f64 = 0.005;
 
@@ -986,7 +1040,8 @@ fn vertical_and_middle(
 /// ([`Judge::vertical_extent`], about the points' middle), else from `points` (all but
 /// the [`STEREO_TRIM`] extremes).
 fn body_extent(frame: &InitFrame, points: &[Point3<f64>], up: &Vector3<f64>) -> (f64, f64) {
-    let stereo = vertical_and_middle(points, up, STEREO_TRIM);
+    let dense = surface_points(points);
+    let stereo = vertical_and_middle(&dense, up, STEREO_TRIM);
     let centre = stereo.map(|(_, _, mid)| {
         let mut c = Point3::from(mid);
         if let Some(eye) = frame.seen_from {
@@ -1040,4 +1095,40 @@ fn clicked_scale(model: &Model, targets: &[JointTarget]) -> Shape {
         .unwrap_or(1.0)
         .clamp(0.4, 2.5);
     Shape::uniform(model.layout(), s).clamped(model.layout())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use rand::{Rng, SeedableRng, rngs::StdRng};
+
+    #[test]
+    fn surface_points_drop_outliers_scattered_through_the_volume() {
+        // A sphere of radius 0.5 m sampled densely, and a tenth as many points uniform in
+        // a 3 m box around it.
+        let mut rng = StdRng::seed_from_u64(1);
+        let mut points: Vec<Point3<f64>> = (0..4000)
+            .map(|_| {
+                let v = Vector3::from_fn(|_, _| rng.random_range(-1.0..1.0));
+                Point3::from(v.normalize() * 0.5)
+            })
+            .collect();
+        let outliers: Vec<Point3<f64>> = (0..400)
+            .map(|_| Point3::from(Vector3::from_fn(|_, _| rng.random_range(-1.5..1.5))))
+            .collect();
+        points.extend(&outliers);
+        let kept = surface_points(&points);
+        let on_sphere = kept
+            .iter()
+            .filter(|p| (p.coords.norm() - 0.5).abs() < 1e-9)
+            .count();
+        assert!(on_sphere >= 3900, "{on_sphere} of 4000 surface points kept");
+        assert!(
+            kept.len() - on_sphere <= 10,
+            "{} outliers kept",
+            kept.len() - on_sphere
+        );
+        // Too sparse for the test: everything is kept.
+        assert_eq!(surface_points(&outliers).len(), outliers.len());
+    }
 }

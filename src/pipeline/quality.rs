@@ -446,7 +446,7 @@ pub fn joint_views(
     let model = posed.model();
     let n = model.segments().len();
     // Per view (set), which segments its rays graze.
-    let mut seen: Vec<Vec<bool>> = observations
+    let seen: Vec<Vec<bool>> = observations
         .silhouettes
         .par_iter()
         .map(|set| {
@@ -488,10 +488,7 @@ pub fn joint_views(
     (0..n)
         .map(|j| {
             let own = |s: usize| std::iter::once(s).chain(joints[s].parent);
-            let silhouettes = seen
-                .iter_mut()
-                .filter(|view| own(j).any(|s| view[s]))
-                .count();
+            let silhouettes = seen.iter().filter(|view| own(j).any(|s| view[s])).count();
             let by_keypoints = keypoint_views.as_ref().map_or(0, |k| k[j].len());
             let by_stereo = if own(j).any(|s| stereo_segments[s]) {
                 2
