@@ -210,8 +210,11 @@ pub enum PointSource {
     Stereo,
     /// Stereo over the whole scene (no masks), cut down to the subject.
     StereoSubject,
-    /// The surface of the masks' visual hull.
+    /// The surface of the masks' visual hull: near the body, not on its skin.
     VisualHull,
+    /// Points all round the body that lie on its skin: a scanner's, or a mesh sampled
+    /// (`softcap fit`, [`crate::pipeline::ObservedSequence::scans`]).
+    Scan,
     /// No points at all.
     None,
 }

@@ -771,6 +771,12 @@ pub fn reconstruct_sequence(
         .with_voxel(quality::SCORING_VOXEL);
         let agreement = judge.agreement(&posed);
         let mut flags = quality::flags(&agreement, &cameras, &options.trust);
+        if w.evidence.source == PointSource::VisualHull {
+            // The hull bulges between the views: its points are not the skin, and a fit
+            // that agrees with every silhouette leaves half of them more than 2 cm away.
+            // The silhouettes judge the frame (IoU per view, limbs outside a mask).
+            flags.retain(|f| !matches!(f, Flag::FewInliers { .. }));
+        }
         if w.evidence.observations.sets().is_empty() {
             flags.push(Flag::NoEvidence);
         }
@@ -790,9 +796,10 @@ pub fn reconstruct_sequence(
             .iter()
             .map(|s| s.rays().len())
             .collect();
+        // Points on the skin show the segments they lie on.
         let stereo = matches!(
             w.evidence.source,
-            PointSource::Stereo | PointSource::StereoSubject
+            PointSource::Stereo | PointSource::StereoSubject | PointSource::Scan
         );
         frames.push(FrameResult {
             name: names[i].clone(),

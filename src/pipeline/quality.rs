@@ -436,8 +436,9 @@ const ON_SKIN: f64 = 0.1;
 /// §5, "Observed and inferred joints"): a joint is seen by a view when the view's
 /// silhouette rays graze its segment or its parent's (at least [`MIN_GRAZING_RAYS`]), or
 /// the view has a keypoint of it; stereo points on either segment (at least
-/// [`MIN_SEGMENT_POINTS`]) count as the two views of a stereo pair. Points of a visual
-/// hull are not the skin and show no segment. Indexed by joint.
+/// [`MIN_SEGMENT_POINTS`]) count as the two views of a stereo pair (`stereo`: the points
+/// are on the skin, stereo's or a scan's). Points of a visual hull are not the skin and
+/// show no segment. Indexed by joint.
 pub fn joint_views(
     posed: &PosedModel,
     observations: &crate::observation::FrameObservations,

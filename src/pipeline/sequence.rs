@@ -270,7 +270,7 @@ impl ObservedSequence {
         ObservedSequence {
             names: (0..frames.len()).map(|k| format!("{k:06}")).collect(),
             frames,
-            source: PointSource::VisualHull,
+            source: PointSource::Scan,
             cameras: Vec::new(),
             masks: Vec::new(),
             seen_from: None,
