@@ -75,6 +75,11 @@ pub struct CaptureArgs {
     /// frame.
     #[arg(long)]
     no_keypoints: bool,
+    /// Do not search a limb again in tracking when it stands outside a view's mask or a
+    /// view's mask is suddenly left uncovered: faster (the demo in half the time), but a
+    /// limb the fit loses behind the trunk stays lost.
+    #[arg(long)]
+    no_limb_recovery: bool,
     /// Keep the shape of an earlier result (its result.json) and fit the motion only.
     #[arg(long)]
     shape_from: Option<PathBuf>,
@@ -237,6 +242,9 @@ fn options(args: &CaptureArgs, capture: &Capture, model: &Model) -> anyhow::Resu
     ev.lambdas.inside = lambda("lambda-inside", args.lambda_inside)?;
     if args.no_keypoints {
         options.keypoints = None;
+    }
+    if args.no_limb_recovery {
+        options.limb_recovery = None;
     }
     options.init_source = match (&args.init, args.auto_init) {
         (Some(p), _) => {
@@ -552,6 +560,7 @@ fn run_record(args: &CaptureArgs, fps: f64) -> serde_json::Value {
             "lambda_keypoints": args.lambda_keypoints,
             "lambda_inside": args.lambda_inside,
             "no_keypoints": args.no_keypoints,
+            "no_limb_recovery": args.no_limb_recovery,
             "smoothness": args.smoothness,
             "shape_prior": args.shape_prior,
             "no_global": args.no_global,
