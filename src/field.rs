@@ -848,6 +848,13 @@ impl<'m> PosedModel<'m> {
         )
     }
 
+    /// The world position of the point `z` of segment `s`'s model-file frame (what
+    /// [`PosedModel::point_with_jacobian`] returns, without its derivatives).
+    pub fn point(&self, s: usize, z: &Vector3<f64>) -> Point3<f64> {
+        let seg = &self.segments[s];
+        Point3::from(seg.origin + seg.rotation * self.segment_point(s, z))
+    }
+
     /// The box of segment `s`'s scaled frame `y` that holds every image of the box
     /// `lo..hi` of its model-file frame `z`.
     pub fn segment_box(
@@ -879,7 +886,7 @@ impl<'m> PosedModel<'m> {
         jacobian: &mut Vec<Vector3<f64>>,
     ) -> Point3<f64> {
         let seg = &self.segments[s];
-        let x = seg.origin + seg.rotation * self.segment_point(s, z);
+        let x = self.point(s, z).coords;
         jacobian.clear();
         jacobian.resize(seg.columns.len(), Vector3::zeros());
         for (k, column) in jacobian.iter_mut().take(3).enumerate() {

@@ -28,7 +28,7 @@
 use std::sync::Arc;
 
 use image::GrayImage;
-use nalgebra::{Point2, Vector2, Vector3};
+use nalgebra::{Point2, Point3, Vector2, Vector3};
 
 use super::{Linearized, ObservationError, ObservationSet, Scratch, Target};
 use crate::camera::Camera;
@@ -221,13 +221,18 @@ impl MaskInclusion {
     /// each segment (`[view][segment]`).
     pub fn protrusion(&self, posed: &PosedModel) -> Vec<Vec<f64>> {
         let n_seg = posed.model().segments().len();
+        let points: Vec<(usize, Point3<f64>)> = self
+            .samples
+            .points
+            .iter()
+            .map(|(s, z)| (*s, posed.point(*s, z)))
+            .collect();
         self.views
             .iter()
             .map(|(camera, distance)| {
                 let mut worst = vec![f64::NEG_INFINITY; n_seg];
-                for (s, z) in &self.samples.points {
-                    let x = posed.point_with_jacobian(*s, z, &mut Vec::new());
-                    if let Some((d, _)) = camera.project(&x).and_then(|p| distance.sample(&p)) {
+                for (s, x) in &points {
+                    if let Some((d, _)) = camera.project(x).and_then(|p| distance.sample(&p)) {
                         worst[*s] = worst[*s].max(d);
                     }
                 }
@@ -257,7 +262,7 @@ impl ObservationSet for MaskInclusion {
         let (k, v) = self.split(i);
         let (s, z) = &self.samples.points[k];
         let (camera, distance) = &self.views[v];
-        let x = posed.point_with_jacobian(*s, z, &mut Vec::new());
+        let x = posed.point(*s, z);
         camera
             .project(&x)
             .and_then(|p| distance.sample(&p))
@@ -354,7 +359,7 @@ mod tests {
         let posed = PosedModel::new(&model, &pose, &shape);
         // Each sample stays on its own segment's surface whatever the pose and shape.
         for (s, z) in samples.points.iter().step_by(7) {
-            let x = posed.point_with_jacobian(*s, z, &mut Vec::new());
+            let x = posed.point(*s, z);
             let f = posed.segment_field(*s, &x);
             assert!((f - LEVEL).abs() < 0.02, "segment {s}: F_s = {f}");
         }
